@@ -1,0 +1,337 @@
+//! The run configuration: one TOML file, every section optional (missing keys take the
+//! defaults below), unknown keys rejected by name. `trms config` prints the defaults as a
+//! starting point.
+//!
+//! The gains are defaults tuned on the default parameter set with the sensor model in the
+//! loop (4096-count encoders, rates from Levant differentiators, 1 kHz, one-sample delay); see
+//! the README's "Tuning" section for how.
+
+use crate::axes::Axes;
+use crate::control::{ActuatorLimits, PidConfig, SmcConfig, SmdoSmcConfig};
+use crate::model::Model;
+use crate::observer::ObserverConfig;
+use crate::params::{Params, ParamsError};
+use crate::plant::{Faults, SensorConfig};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// RK4 sub-steps of the simulated plant per control period.
+    pub plant_substeps: u32,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            plant_substeps: 2,
+        }
+    }
+}
+
+impl LoopConfig {
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceConfig {
+    /// Bandwidth of the third-order prefilter for square waves and set-points, rad/s.
+    pub prefilter_omega_rad_s: Axes<f64>,
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        Self {
+            prefilter_omega_rad_s: Axes::new(2.0, 2.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IndexConfig {
+    /// Sample period of the paper's error and control indices, s.
+    pub sample_period_s: f64,
+    /// Window after the start and after each reference step ignored by "max error settled".
+    pub settle_window_s: f64,
+}
+
+impl Default for IndexConfig {
+    fn default() -> Self {
+        Self {
+            sample_period_s: 0.05,
+            settle_window_s: 5.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub plant: Params,
+    #[serde(rename = "loop")]
+    pub loop_: LoopConfig,
+    pub sensor: SensorConfig,
+    /// Faults added to (or replacing) the scenario's own.
+    pub faults: Faults,
+    pub observer: ObserverConfig,
+    pub actuator: ActuatorLimits,
+    pub reference: ReferenceConfig,
+    pub smdo_smc: SmdoSmcConfig,
+    pub pid: PidConfig,
+    pub smc: SmcConfig,
+    pub indices: IndexConfig,
+}
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("{0}")]
+    Parse(String),
+    #[error("plant: {0}")]
+    Params(#[from] ParamsError),
+    #[error("{key}: {reason}")]
+    Invalid { key: &'static str, reason: String },
+}
+
+fn invalid(key: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        key,
+        reason: reason.into(),
+    }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("must be positive and finite, got {v}"),
+        ))
+    }
+}
+
+fn positive_axes(key: &'static str, v: Axes<f64>) -> Result<(), ConfigError> {
+    positive(key, v.h)?;
+    positive(key, v.v)
+}
+
+impl Config {
+    /// Parses and validates; nothing should run on a config this rejects.
+    pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(s)
+            .map_err(|e| ConfigError::Parse(e.message().to_string() + &location(s, e.span())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+
+    pub fn model(&self) -> Result<Model, ConfigError> {
+        Ok(Model::new(self.plant)?)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.plant.validate()?;
+        positive("loop.rate_hz", self.loop_.rate_hz)?;
+        if self.loop_.plant_substeps == 0 {
+            return Err(invalid("loop.plant_substeps", "must be at least 1"));
+        }
+        let dt = self.loop_.dt();
+        let every = self.indices.sample_period_s / dt;
+        positive("indices.sample_period_s", self.indices.sample_period_s)?;
+        if (every - every.round()).abs() > 1e-6 || every.round() < 1.0 {
+            return Err(invalid(
+                "indices.sample_period_s",
+                format!(
+                    "must be a whole number of control periods ({dt} s), got {}",
+                    self.indices.sample_period_s
+                ),
+            ));
+        }
+        if !(self.indices.settle_window_s.is_finite() && self.indices.settle_window_s >= 0.0) {
+            return Err(invalid(
+                "indices.settle_window_s",
+                "must be a non-negative number",
+            ));
+        }
+        if !self.sensor.noise_std_rad.is_finite() || self.sensor.noise_std_rad < 0.0 {
+            return Err(invalid(
+                "sensor.noise_std_rad",
+                "must be a non-negative number",
+            ));
+        }
+        let o = &self.observer;
+        positive_axes("observer.rate_lipschitz", o.rate_lipschitz)?;
+        positive_axes("observer.smdo_k1", o.smdo_k1)?;
+        positive_axes("observer.smdo_gamma_s", o.smdo_gamma_s)?;
+        let a = &self.actuator;
+        for (key, lo, hi) in [
+            ("actuator (h)", a.duty_min.h, a.duty_max.h),
+            ("actuator (v)", a.duty_min.v, a.duty_max.v),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && -1.0 <= lo && lo < hi && hi <= 1.0) {
+                return Err(invalid(
+                    key,
+                    format!("need -1 <= duty_min < duty_max <= 1, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        positive("actuator.j1_min", a.j1_min)?;
+        if !(a.cos_pitch_min > 0.0 && a.cos_pitch_min <= 1.0) {
+            return Err(invalid("actuator.cos_pitch_min", "must be in (0, 1]"));
+        }
+        positive_axes(
+            "reference.prefilter_omega_rad_s",
+            self.reference.prefilter_omega_rad_s,
+        )?;
+        let s = &self.smdo_smc;
+        positive_axes("smdo_smc.lambda", s.lambda)?;
+        positive_axes("smdo_smc.k2", s.k2)?;
+        positive_axes("smdo_smc.k3", s.k3)?;
+        positive_axes("smdo_smc.delta1_lipschitz", s.delta1_lipschitz)?;
+        if !(s.cross_weight.is_finite() && s.cross_weight >= 0.0) {
+            return Err(invalid(
+                "smdo_smc.cross_weight",
+                "must be a non-negative number",
+            ));
+        }
+        let p = &self.pid;
+        for (key, v) in [("pid.kp", p.kp), ("pid.ki", p.ki), ("pid.kd", p.kd)] {
+            if !(v.is_finite() && v.h >= 0.0 && v.v >= 0.0) {
+                return Err(invalid(key, "gains must be non-negative numbers"));
+            }
+        }
+        positive_axes("pid.derivative_filter_rad_s", p.derivative_filter_rad_s)?;
+        positive_axes("smc.lambda", self.smc.lambda)?;
+        positive_axes("smc.k", self.smc.k)?;
+        let f = &self.faults;
+        for (key, l) in [
+            ("faults.main_thrust_loss", f.main_thrust_loss),
+            ("faults.tail_thrust_loss", f.tail_thrust_loss),
+        ] {
+            if let Some(l) = l {
+                if !(0.0..=1.0).contains(&l.loss) {
+                    return Err(invalid(
+                        key,
+                        format!("loss must be in [0, 1], got {}", l.loss),
+                    ));
+                }
+                window(key, l.start_s, l.end_s)?;
+            }
+        }
+        for (key, l) in [
+            ("faults.pitch_load", f.pitch_load),
+            ("faults.yaw_load", f.yaw_load),
+        ] {
+            if let Some(l) = l {
+                if !l.torque_nm.is_finite() {
+                    return Err(invalid(key, "torque_nm must be finite"));
+                }
+                window(key, l.start_s, l.end_s)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn window(key: &'static str, start: f64, end: Option<f64>) -> Result<(), ConfigError> {
+    if !(start.is_finite() && start >= 0.0) {
+        return Err(invalid(key, "start_s must be a non-negative number"));
+    }
+    match end {
+        Some(e) if !(e.is_finite() && e > start) => {
+            Err(invalid(key, "end_s must be after start_s"))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// " at line L" for a parse error span.
+fn location(src: &str, span: Option<std::ops::Range<usize>>) -> String {
+    match span {
+        Some(r) => format!(
+            " (line {})",
+            src[..r.start.min(src.len())].matches('\n').count() + 1
+        ),
+        None => String::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_default() {
+        assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn defaults_roundtrip() {
+        let s = Config::default().to_toml_string();
+        assert_eq!(Config::from_toml_str(&s).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn partial_override() {
+        let c = Config::from_toml_str("[plant]\nt_mr = 0.8921\n").unwrap();
+        assert_eq!(c.plant.t_mr, 0.8921);
+        assert_eq!(c.plant.t_tr, Params::default().t_tr);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::from_toml_str("[plant]\nl_mm = 0.3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_mm"), "{e}");
+        assert!(e.contains("line 2"), "{e}");
+        let e = Config::from_toml_str("[plnat]\n").unwrap_err().to_string();
+        assert!(e.contains("plnat"), "{e}");
+    }
+
+    #[test]
+    fn non_positive_parameters_rejected() {
+        for (src, key) in [
+            ("[plant]\nl_m = -0.24\n", "l_m"),
+            ("[plant]\nm_mr = 0.0\n", "m_mr"),
+            ("[plant]\nt_tr = 0\n", "t_tr"),
+            ("[plant]\nf_v = -1.0\n", "f_v"),
+            ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
+            ("[loop]\nrate_hz = 1234\n", "indices.sample_period_s"),
+            (
+                "[observer]\nsmdo_gamma_s = { h = 0.05, v = -1 }\n",
+                "observer.smdo_gamma_s",
+            ),
+            (
+                "[actuator]\nduty_max = { h = 1.5, v = 1.0 }\n",
+                "actuator (h)",
+            ),
+            (
+                "[faults.main_thrust_loss]\nloss = 1.5\nstart_s = 1\n",
+                "faults.main_thrust_loss",
+            ),
+        ] {
+            let e = Config::from_toml_str(src).unwrap_err().to_string();
+            assert!(e.contains(key), "{src}: {e}");
+        }
+    }
+
+    #[test]
+    fn polynomial_too_long_rejected() {
+        let e = Config::from_toml_str("[plant]\np_v1 = [1,2,3,4,5,6,7,8,9]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("polynomial"), "{e}");
+    }
+}

@@ -1,0 +1,171 @@
+//! Control laws, all on the same interface: the observer's [`Estimate`] and the tick's
+//! [`RefSample`] in, a [`Command`] out.
+//!
+//! - [`smdo_smc`]: the paper's SMDO-SMC with backstepping (sections 3-4).
+//! - [`pid`]: decoupled PID baseline.
+//! - [`smc`]: classical first-order SMC with a sign function, to show the chattering the
+//!   paper removes.
+//!
+//! [`Controller`] pairs a law with the reference generator, which is what the controller
+//! service runs each tick. Dispatch is an enum: no allocation, no virtual call.
+
+pub mod actuator;
+pub mod pid;
+pub mod smc;
+pub mod smdo_smc;
+
+use crate::axes::Axes;
+use crate::observer::Estimate;
+use crate::reference::{RefSample, ReferenceGenerator};
+use serde::{Deserialize, Serialize};
+
+pub use actuator::{ActuatorLimits, ThrustMap};
+pub use pid::{Pid, PidConfig};
+pub use smc::{Smc, SmcConfig};
+pub use smdo_smc::{SmdoSmc, SmdoSmcConfig};
+
+/// What a controller asks of the plant for the next tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Command {
+    /// Rotor duty, clamped to the actuator limits.
+    pub duty: Axes<f64>,
+    /// The virtual control (desired thrust), N; the SMDO of the next tick integrates it.
+    /// Laws without one report the thrust their duty asks for.
+    pub delta1: Axes<f64>,
+    /// The law's sliding variable (sigma for SMDO-SMC, s for SMC, the error for PID).
+    pub surface: Axes<f64>,
+}
+
+/// Which law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawKind {
+    #[default]
+    SmdoSmc,
+    Pid,
+    Smc,
+}
+
+impl LawKind {
+    pub const ALL: [LawKind; 3] = [LawKind::SmdoSmc, LawKind::Pid, LawKind::Smc];
+    pub fn name(&self) -> &'static str {
+        match self {
+            LawKind::SmdoSmc => "smdo-smc",
+            LawKind::Pid => "pid",
+            LawKind::Smc => "smc",
+        }
+    }
+}
+
+impl std::str::FromStr for LawKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        LawKind::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| {
+                format!("unknown controller `{s}` (expected one of: smdo-smc, pid, smc)")
+            })
+    }
+}
+
+#[derive(Debug, Clone)]
+pub enum ControlLaw {
+    SmdoSmc(SmdoSmc),
+    Pid(Pid),
+    Smc(Smc),
+}
+
+impl ControlLaw {
+    /// Bumpless (re)start from the current estimate.
+    pub fn reset(&mut self, est: &Estimate, r: &RefSample) {
+        match self {
+            ControlLaw::SmdoSmc(c) => c.reset(est, r),
+            ControlLaw::Pid(c) => c.reset(est, r),
+            ControlLaw::Smc(c) => c.reset(est, r),
+        }
+    }
+    #[inline]
+    pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
+        match self {
+            ControlLaw::SmdoSmc(c) => c.step(est, r),
+            ControlLaw::Pid(c) => c.step(est, r),
+            ControlLaw::Smc(c) => c.step(est, r),
+        }
+    }
+}
+
+/// A law with its reference: the whole controller of one tick.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    pub reference: ReferenceGenerator,
+    pub law: ControlLaw,
+    started: bool,
+}
+
+impl Controller {
+    pub fn new(reference: ReferenceGenerator, law: ControlLaw) -> Self {
+        Self {
+            reference,
+            law,
+            started: false,
+        }
+    }
+
+    /// Forgets all state: the next step initialises from its estimate (used after a restart
+    /// or a gap in the estimates).
+    pub fn restart(&mut self) {
+        self.started = false;
+    }
+
+    /// Tick `k` with its estimate.
+    #[inline]
+    pub fn step(&mut self, k: u64, est: &Estimate) -> (RefSample, Command) {
+        if !self.started {
+            self.reference.reset(est.angle, k);
+        }
+        let r = self.reference.sample(k);
+        if !self.started {
+            self.law.reset(est, &r);
+            self.started = true;
+        }
+        (r, self.law.step(est, &r))
+    }
+}
+
+/// Direction of an active saturation per axis: +1 at the upper limit, -1 at the lower, 0 free.
+/// Integrators freeze when the error would push further into it (conditional integration).
+#[inline]
+pub(crate) fn saturation(duty: Axes<f64>, limits: &ActuatorLimits) -> Axes<i8> {
+    let s = |u: f64, lo: f64, hi: f64| {
+        if u >= hi - 1e-9 {
+            1
+        } else if u <= lo + 1e-9 {
+            -1
+        } else {
+            0
+        }
+    };
+    Axes::new(
+        s(duty.h, limits.duty_min.h, limits.duty_max.h),
+        s(duty.v, limits.duty_min.v, limits.duty_max.v),
+    )
+}
+
+/// Integrates `e` by one step unless that would deepen the saturation `sat`.
+#[inline]
+pub(crate) fn integrate_unless_saturated(
+    int: Axes<f64>,
+    e: Axes<f64>,
+    sat: Axes<i8>,
+    dt: f64,
+) -> Axes<f64> {
+    let one = |i: f64, e: f64, s: i8| {
+        if (s > 0 && e > 0.0) || (s < 0 && e < 0.0) {
+            i
+        } else {
+            i + e * dt
+        }
+    };
+    Axes::new(one(int.h, e.h, sat.h), one(int.v, e.v, sat.v))
+}

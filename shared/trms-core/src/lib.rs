@@ -1,0 +1,37 @@
+//! The pure functional core of the TRMS control stack.
+//!
+//! Everything here is mathematics over fixed-size state: no IPC, no clock, no file or network
+//! I/O, no allocation inside a step. The in-process simulator (`trms sim`) and the
+//! multi-process services call the *same* step functions, which is what lets a shared-memory
+//! run reproduce a simulation bit for bit.
+//!
+//! Layout, one concept per module:
+//! - [`axes`]: the two-axis value type used for every yaw/pitch pair.
+//! - [`params`]: the physical parameter set (serde), with validation.
+//! - [`model`]: the TRMS equations (spec section 1) and the control-model terms (section 2).
+//! - [`plant`]: the simulated rig: RK4 integration, faults, sensor model.
+//! - [`lti`]: exact zero-order-hold discretisation of linear filters.
+//! - [`levant`]: Levant's robust exact differentiators.
+//! - [`observer`]: rate estimation, actuator-state propagation and the SMDO.
+//! - [`reference`]: reference signals and the smooth prefilter.
+//! - [`control`]: the SMDO-SMC law and the PID and classical SMC baselines.
+//! - [`scenario`]: the paper's scenarios.
+//! - [`indices`]: tracking and control indices.
+//! - [`config`]: the whole run configuration (TOML), with validation.
+//! - [`sim`]: the closed loop in-process, with the one-sample computation delay.
+
+pub mod axes;
+pub mod config;
+pub mod control;
+pub mod indices;
+pub mod levant;
+pub mod lti;
+pub mod model;
+pub mod observer;
+pub mod params;
+pub mod plant;
+pub mod reference;
+pub mod scenario;
+pub mod sim;
+
+pub use axes::Axes;

@@ -1,0 +1,365 @@
+//! The TRMS equations: the momentum-form plant of spec section 1 (paper eq. 1-4) and the
+//! control-model terms `f1`, `g1`, `rho1`, `J1` of spec section 2 (paper eq. 8-12, 37).
+//!
+//! One type owns the parameters and the derived inertia constants, so the plant and the
+//! controller can never disagree about what `A`..`F` or `J_v` are.
+
+use crate::axes::Axes;
+use crate::params::{CentrifugalCoefficient, Params, ParamsError};
+
+/// Momentum-form plant state `[a_h, a_v, H_h, H_v, u_hh, u_vv]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MomentumState {
+    /// Yaw and pitch angle, rad.
+    pub angle: Axes<f64>,
+    /// Horizontal and vertical angular momentum, N m s.
+    pub momentum: Axes<f64>,
+    /// Filtered tail (`h`) and main (`v`) rotor inputs, normalised duty.
+    pub rotor: Axes<f64>,
+}
+
+impl MomentumState {
+    pub fn to_array(&self) -> [f64; 6] {
+        [
+            self.angle.h,
+            self.angle.v,
+            self.momentum.h,
+            self.momentum.v,
+            self.rotor.h,
+            self.rotor.v,
+        ]
+    }
+    pub fn from_array(x: &[f64; 6]) -> Self {
+        Self {
+            angle: Axes::new(x[0], x[1]),
+            momentum: Axes::new(x[2], x[3]),
+            rotor: Axes::new(x[4], x[5]),
+        }
+    }
+}
+
+/// Rate-form state `x_p = [a_h, a_v, Omega_h, Omega_v, u_hh, u_vv]` (paper eq. 5), the form
+/// the controller reasons in and the form a lab records.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RateState {
+    /// x1: yaw and pitch angle, rad.
+    pub angle: Axes<f64>,
+    /// x2: yaw and pitch rate, rad/s.
+    pub rate: Axes<f64>,
+    /// x3: filtered rotor inputs, normalised duty.
+    pub rotor: Axes<f64>,
+}
+
+/// Disturbances acting on the plant at one instant (faults of the scenario).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantInputs {
+    /// Applied (already clamped) duty.
+    pub duty: Axes<f64>,
+    /// Thrust multiplier per rotor: 1 = healthy, 0.8 = 20 % loss of effectiveness.
+    pub thrust_scale: Axes<f64>,
+    /// External torque added to `dH/dt` per axis, N m (pitch: positive nose-up).
+    pub load_torque: Axes<f64>,
+}
+
+/// Parameters plus derived constants.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Model {
+    pub p: Params,
+    pub a: f64,
+    pub b: f64,
+    pub c: f64,
+    pub d: f64,
+    pub e: f64,
+    pub f: f64,
+    pub j_v: f64,
+    /// The coefficient multiplying `Omega_h^2 cos sin` in the pitch equation.
+    pub centrifugal: f64,
+}
+
+impl Default for Model {
+    fn default() -> Self {
+        Self::new(Params::default()).expect("built-in parameters are valid")
+    }
+}
+
+impl Model {
+    pub fn new(p: Params) -> Result<Self, ParamsError> {
+        p.validate()?;
+        let a = (p.m_t / 2.0 + p.m_tr + p.m_ts) * p.l_t;
+        let b = (p.m_m / 2.0 + p.m_mr + p.m_ms) * p.l_m;
+        let c = (p.m_b / 2.0) * p.l_b + p.m_cb * p.l_cb;
+        let d = p.m_b * p.l_b.powi(2) / 3.0 + p.m_cb * p.l_cb.powi(2);
+        let e = (p.m_m / 3.0 + p.m_mr + p.m_ms) * p.l_m.powi(2)
+            + (p.m_t / 3.0 + p.m_tr + p.m_ts) * p.l_t.powi(2);
+        let f = p.m_ms * p.r_ms.powi(2) + (p.m_ts / 2.0) * p.r_ts.powi(2);
+        let j_v = p.m_mr * p.l_m.powi(2)
+            + p.m_m * p.l_m.powi(2) / 3.0
+            + p.m_cb * p.l_cb.powi(2)
+            + p.m_b * p.l_b.powi(2) / 3.0
+            + p.m_tr * p.l_t.powi(2)
+            + p.m_t * p.l_t.powi(2) / 3.0
+            + p.m_ms * (p.r_ms.powi(2) / 2.0 + p.l_m.powi(2))
+            + p.m_ts * (p.r_ts.powi(2) + p.l_t.powi(2));
+        let centrifugal = match p.centrifugal {
+            CentrifugalCoefficient::Paper => a + b + c,
+            CentrifugalCoefficient::Lagrangian => e - d,
+        };
+        Ok(Self {
+            p,
+            a,
+            b,
+            c,
+            d,
+            e,
+            f,
+            j_v,
+            centrifugal,
+        })
+    }
+
+    /// Yaw moment of inertia `J_h(a_v) = D sin^2 + E cos^2 + F`.
+    #[inline]
+    pub fn j_h(&self, pitch: f64) -> f64 {
+        let (s, c) = pitch.sin_cos();
+        self.d * s * s + self.e * c * c + self.f
+    }
+
+    /// Rotor speeds `w = P1(u)` in rad/s; the input is clamped to the polynomials' fitted range.
+    #[inline]
+    pub fn rotor_speed(&self, rotor: Axes<f64>) -> Axes<f64> {
+        Axes::new(
+            self.p.p_h1.eval(rotor.h.clamp(-1.0, 1.0)),
+            self.p.p_v1.eval(rotor.v.clamp(-1.0, 1.0)),
+        )
+    }
+
+    /// Thrusts `rho1(x3) = kbal P2(P1(u))` in N (paper eq. 11).
+    #[inline]
+    pub fn thrust(&self, rotor: Axes<f64>) -> Axes<f64> {
+        let w = self.rotor_speed(rotor);
+        Axes::new(
+            self.p.kbal * self.p.p_h2.eval(w.h),
+            self.p.kbal * self.p.p_v2.eval(w.v),
+        )
+    }
+
+    /// `J1 = d rho1 / d x3` in N per unit duty (paper eq. 37), by the chain rule.
+    #[inline]
+    pub fn thrust_slope(&self, rotor: Axes<f64>) -> Axes<f64> {
+        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
+        let w = self.rotor_speed(u);
+        Axes::new(
+            self.p.kbal * self.p.p_h2.eval_derivative(w.h) * self.p.p_h1.eval_derivative(u.h),
+            self.p.kbal * self.p.p_v2.eval_derivative(w.v) * self.p.p_v1.eval_derivative(u.v),
+        )
+    }
+
+    /// Angular rates from momenta (paper eq. 4).
+    #[inline]
+    pub fn rates(&self, x: &MomentumState) -> Axes<f64> {
+        let w = self.rotor_speed(x.rotor);
+        Axes::new(
+            (x.momentum.h + self.p.j_mr * w.v * x.angle.v.cos()) / self.j_h(x.angle.v),
+            (x.momentum.v + self.p.j_tr * w.h) / self.j_v,
+        )
+    }
+
+    /// Momenta from rates: the inverse of [`Model::rates`].
+    pub fn momentum_state(&self, x: &RateState) -> MomentumState {
+        let w = self.rotor_speed(x.rotor);
+        MomentumState {
+            angle: x.angle,
+            momentum: Axes::new(
+                self.j_h(x.angle.v) * x.rate.h - self.p.j_mr * w.v * x.angle.v.cos(),
+                self.j_v * x.rate.v - self.p.j_tr * w.h,
+            ),
+            rotor: x.rotor,
+        }
+    }
+
+    pub fn rate_state(&self, x: &MomentumState) -> RateState {
+        RateState {
+            angle: x.angle,
+            rate: self.rates(x),
+            rotor: x.rotor,
+        }
+    }
+
+    /// Time derivative of the momentum-form state (paper eq. 1-4).
+    #[inline]
+    pub fn derivative(&self, x: &[f64; 6], inp: &PlantInputs) -> [f64; 6] {
+        let s = MomentumState::from_array(x);
+        let p = &self.p;
+        let thrust = self.thrust(s.rotor) * inp.thrust_scale;
+        let rate = self.rates(&s);
+        let (sv, cv) = s.angle.v.sin_cos();
+        let dh_h = thrust.h * p.l_t * cv - p.f_h * rate.h + inp.load_torque.h;
+        let dh_v = thrust.v * p.l_m - p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
+            - rate.h * rate.h * self.centrifugal * cv * sv
+            + inp.load_torque.v;
+        [
+            rate.h,
+            rate.v,
+            dh_h,
+            dh_v,
+            (inp.duty.h - s.rotor.h) / p.t_tr,
+            (inp.duty.v - s.rotor.v) / p.t_mr,
+        ]
+    }
+
+    /// `f1(x1, x2)` of the control model (paper eq. 9); needs the main rotor speed for the
+    /// gyroscopic term, hence the rotor state.
+    #[inline]
+    pub fn f1(&self, angle: Axes<f64>, rate: Axes<f64>, rotor: Axes<f64>) -> Axes<f64> {
+        let p = &self.p;
+        let w_v = self.rotor_speed(rotor).v;
+        let (sv, cv) = angle.v.sin_cos();
+        let s2 = (2.0 * angle.v).sin();
+        Axes::new(
+            (-p.f_h * rate.h
+                - p.j_mr * w_v * rate.v * sv
+                - rate.h * rate.v * (self.d - self.e) * s2)
+                / self.j_h(angle.v),
+            (-p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
+                - rate.h * rate.h * self.centrifugal * cv * sv)
+                / self.j_v,
+        )
+    }
+
+    /// Diagonal of `g1(x1)` (paper eq. 10), in 1/(kg m): angular acceleration per newton.
+    #[inline]
+    pub fn g1(&self, pitch: f64) -> Axes<f64> {
+        Axes::new(
+            self.p.l_t * pitch.cos() / self.j_h(pitch),
+            self.p.l_m / self.j_v,
+        )
+    }
+
+    /// Rotor time constants `(T_tr, T_mr)`; `g2 = diag(1/T)` and `f2 = -x3/T`.
+    #[inline]
+    pub fn rotor_time_constant(&self) -> Axes<f64> {
+        Axes::new(self.p.t_tr, self.p.t_mr)
+    }
+
+    /// Zero-input rest pitch `atan2(A - B, C)`.
+    pub fn rest_pitch(&self) -> f64 {
+        (self.a - self.b).atan2(self.c)
+    }
+
+    /// Main thrust that holds the beam at `pitch` with no motion: `g((B - A) cos + C sin)/l_m`.
+    pub fn hover_thrust(&self, pitch: f64) -> f64 {
+        let (s, c) = pitch.sin_cos();
+        self.p.g * ((self.b - self.a) * c + self.c * s) / self.p.l_m
+    }
+
+    /// Steady pitch for a constant main thrust (closed form of spec section 1), or `None`
+    /// when the thrust exceeds what gravity can balance (the beam goes over the top).
+    pub fn steady_pitch(&self, main_thrust: f64) -> Option<f64> {
+        let r = main_thrust * self.p.l_m / (self.p.g * (self.a - self.b).hypot(self.c));
+        (r.abs() <= 1.0).then(|| self.rest_pitch() + r.asin())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, rel: f64) -> bool {
+        (a - b).abs() <= rel * b.abs().max(1e-12)
+    }
+
+    #[test]
+    fn derived_constants_match_spec() {
+        let m = Model::default();
+        for (got, want) in [
+            (m.a, 0.0946875),
+            (m.b, 0.11046),
+            (m.c, 0.0117),
+            (m.d, 0.00164493),
+            (m.e, 0.0498816),
+            (m.f, 0.00623063),
+            (m.j_v, 0.0558794),
+        ] {
+            assert!(close(got, want, 1e-5), "got {got}, want {want}");
+        }
+    }
+
+    #[test]
+    fn rest_pitch_and_hover() {
+        let m = Model::default();
+        assert!((m.rest_pitch() - (-0.9326)).abs() < 1e-4);
+        // Zero input: the derivative at the rest pitch vanishes.
+        let x = MomentumState {
+            angle: Axes::new(0.0, m.rest_pitch()),
+            ..Default::default()
+        };
+        let inp = PlantInputs {
+            duty: Axes::splat(0.0),
+            thrust_scale: Axes::splat(1.0),
+            load_torque: Axes::splat(0.0),
+        };
+        let dx = m.derivative(&x.to_array(), &inp);
+        assert!(dx.iter().all(|d| d.abs() < 1e-12), "{dx:?}");
+        assert!((m.hover_thrust(0.0) - 0.6447).abs() < 1e-3);
+        // U_v ~ 0.80 holds a_v = 0.
+        let u = 0.80;
+        assert!((m.thrust(Axes::new(0.0, u)).v - m.hover_thrust(0.0)).abs() < 0.01);
+    }
+
+    #[test]
+    fn sample_thrusts_match_spec() {
+        let m = Model::default();
+        let w = m.rotor_speed(Axes::splat(1.0));
+        let f = m.thrust(Axes::splat(1.0));
+        assert!(
+            (w.v - 669.7).abs() < 0.1 && (w.h - 1601.3).abs() < 0.1,
+            "{w:?}"
+        );
+        assert!(
+            (f.v - 0.826).abs() < 1e-3 && (f.h - 0.232).abs() < 1e-3,
+            "{f:?}"
+        );
+        assert!((m.thrust(Axes::new(0.75, 0.0)).h - 0.2326).abs() < 2e-4);
+        assert!((m.thrust(Axes::new(0.9, 0.0)).h - 0.2270).abs() < 2e-4);
+        assert!((m.thrust(Axes::new(-1.0, 0.0)).h - (-0.985)).abs() < 2e-3);
+    }
+
+    #[test]
+    fn steady_pitch_table() {
+        let m = Model::default();
+        for (u, want) in [
+            (0.5, -0.356),
+            (0.6, -0.195),
+            (0.7, -0.083),
+            (0.8, -0.005),
+            (0.9, 0.116),
+        ] {
+            let a = m.steady_pitch(m.thrust(Axes::new(0.0, u)).v).unwrap();
+            assert!((a - want).abs() < 2e-3, "u={u}: {a} vs {want}");
+        }
+        assert!(m.steady_pitch(m.thrust(Axes::new(0.0, 0.999)).v).is_none());
+    }
+
+    #[test]
+    fn thrust_slope_matches_finite_difference() {
+        let m = Model::default();
+        for u in [-0.9, -0.3, 0.1, 0.5, 0.85] {
+            let h = 1e-6;
+            let fd = (m.thrust(Axes::splat(u + h)) - m.thrust(Axes::splat(u - h))) / (2.0 * h);
+            let j = m.thrust_slope(Axes::splat(u));
+            assert!((fd.h - j.h).abs() < 1e-6 && (fd.v - j.v).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn momentum_rate_roundtrip() {
+        let m = Model::default();
+        let r = RateState {
+            angle: Axes::new(0.3, -0.2),
+            rate: Axes::new(0.1, -0.4),
+            rotor: Axes::new(0.2, 0.7),
+        };
+        let back = m.rate_state(&m.momentum_state(&r));
+        assert!((back.rate.h - r.rate.h).abs() < 1e-12 && (back.rate.v - r.rate.v).abs() < 1e-12);
+    }
+}

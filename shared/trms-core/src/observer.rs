@@ -1,0 +1,361 @@
+//! The observer: everything the controller needs that the rig does not measure.
+//!
+//! - angle rates from Levant differentiators on the (quantized) encoder angles;
+//! - the filtered rotor inputs `x3`, propagated from the applied duty through their known
+//!   first-order lags (exact discretisation);
+//! - the sliding mode disturbance observer (paper eq. 18-28) in its velocity form:
+//!   substituting `sigma` and `xi` gives `s(t) = x2(0) - x2(t) + int (f1 + g1 delta1 - v)`, so the
+//!   SMDO needs no reference and can run here, one process upstream of the controller, fed
+//!   with `delta1` of the previous command. `v = K1 sgn(s)`, and `v_eq_hat = LPF(v)` through
+//!   `1/(gamma s + 1)^4`, discretised exactly.
+
+use crate::axes::Axes;
+use crate::levant::{Differentiator, DifferentiatorOrder};
+use crate::lti::{fourth_order_lowpass, DiscreteLti, LtiError};
+use crate::model::Model;
+use crate::plant::Measurement;
+use nalgebra::SVector;
+use serde::{Deserialize, Serialize};
+
+/// What drives the SMDO's integral in place of the thrust.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SmdoInput {
+    /// The paper's form: the controller's virtual control `delta1` of the previous command.
+    /// While the input saturates, `delta1 - rho1` leaks into the estimate (clip `delta1`).
+    #[default]
+    Delta1,
+    /// The thrust estimate `rho1(x3_hat)`: the estimate is then of the disturbance alone.
+    Thrust,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// Order of the Levant differentiators that estimate the angle rates.
+    pub rate_differentiator: DifferentiatorOrder,
+    /// Their Lipschitz constant `L` per axis (bound on the highest derivative the order needs).
+    pub rate_lipschitz: Axes<f64>,
+    /// SMDO injection gain `K1` per axis, rad/s^2; must exceed the disturbance bound.
+    pub smdo_k1: Axes<f64>,
+    /// SMDO filter time constant `gamma` per axis, s.
+    pub smdo_gamma_s: Axes<f64>,
+    pub smdo_input: SmdoInput,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        Self {
+            rate_differentiator: DifferentiatorOrder::Second,
+            rate_lipschitz: Axes::new(4.0, 8.0),
+            smdo_k1: Axes::new(4.0, 6.0),
+            smdo_gamma_s: Axes::new(0.05, 0.05),
+            smdo_input: SmdoInput::Delta1,
+        }
+    }
+}
+
+/// The observer's output for one tick: the controller's whole view of the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimate {
+    /// x1_hat: angles, rad.
+    pub angle: Axes<f64>,
+    /// x2_hat: rates, rad/s.
+    pub rate: Axes<f64>,
+    /// x3_hat: filtered rotor inputs, duty.
+    pub rotor: Axes<f64>,
+    /// `v_eq_hat`, the SMDO's estimate of `-d`, rad/s^2.
+    pub disturbance: Axes<f64>,
+    /// The SMDO's auxiliary sliding variable `s`, rad/s.
+    pub smdo_s: Axes<f64>,
+}
+
+#[inline]
+fn sgn(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// The SMDO on its own (velocity form), so it can be tested against the paper's form.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Smdo {
+    k1: Axes<f64>,
+    dt: f64,
+    filter: Axes<DiscreteLti<4>>,
+    w: Axes<SVector<f64, 4>>,
+    x2_0: Axes<f64>,
+    integral: Axes<f64>,
+    /// `f1 + g1 * input - v` is integrated by the left rectangle rule: the terms of the
+    /// previous tick, completed with the input that tick's command chose.
+    prev_f1: Axes<f64>,
+    prev_g1: Axes<f64>,
+    prev_v: Axes<f64>,
+}
+
+impl Smdo {
+    pub fn new(k1: Axes<f64>, gamma_s: Axes<f64>, dt: f64) -> Result<Self, LtiError> {
+        let f = |g: f64| {
+            let (a, b) = fourth_order_lowpass(g);
+            DiscreteLti::zoh(a, b, dt)
+        };
+        Ok(Self {
+            k1,
+            dt,
+            filter: Axes::new(f(gamma_s.h)?, f(gamma_s.v)?),
+            w: Axes::splat(SVector::zeros()),
+            x2_0: Axes::splat(0.0),
+            integral: Axes::splat(0.0),
+            prev_f1: Axes::splat(0.0),
+            prev_g1: Axes::splat(0.0),
+            prev_v: Axes::splat(0.0),
+        })
+    }
+
+    /// Starts at `s = 0` (as the integral surface makes it) with the filter at `initial_estimate`.
+    pub fn reset(
+        &mut self,
+        x2: Axes<f64>,
+        f1: Axes<f64>,
+        g1: Axes<f64>,
+        initial_estimate: Axes<f64>,
+    ) {
+        self.x2_0 = x2;
+        self.integral = Axes::splat(0.0);
+        self.prev_f1 = f1;
+        self.prev_g1 = g1;
+        self.prev_v = Axes::splat(0.0);
+        self.w = initial_estimate.map(|e| SVector::from([e, 0.0, 0.0, 0.0]));
+    }
+
+    /// One tick. `prev_input` is what multiplied `g1` over the last interval (delta1 of the
+    /// previous command, or the thrust estimate). Returns `(s, v_eq_hat)`.
+    #[inline]
+    pub fn step(
+        &mut self,
+        x2: Axes<f64>,
+        f1: Axes<f64>,
+        g1: Axes<f64>,
+        prev_input: Axes<f64>,
+    ) -> (Axes<f64>, Axes<f64>) {
+        self.integral =
+            self.integral + (self.prev_f1 + self.prev_g1 * prev_input - self.prev_v) * self.dt;
+        let s = self.x2_0 - x2 + self.integral;
+        let v = self.k1.zip(s, |k, s| k * sgn(s));
+        self.filter.h.step(&mut self.w.h, v.h);
+        self.filter.v.step(&mut self.w.v, v.v);
+        self.prev_f1 = f1;
+        self.prev_g1 = g1;
+        self.prev_v = v;
+        (s, Axes::new(self.w.h[0], self.w.v[0]))
+    }
+}
+
+/// The observer of one loop.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    model: Model,
+    cfg: ObserverConfig,
+    rate_diff: Axes<Differentiator>,
+    /// exp(-T / T_rotor): exact ZOH decay of the rotor lags over one tick.
+    rotor_decay: Axes<f64>,
+    rotor: Axes<f64>,
+    prev_duty: Axes<f64>,
+    prev_thrust: Axes<f64>,
+    smdo: Smdo,
+    initialized: bool,
+}
+
+impl Observer {
+    pub fn new(model: Model, cfg: ObserverConfig, dt: f64) -> Result<Self, LtiError> {
+        let d = |l: f64| Differentiator::new(cfg.rate_differentiator, l, dt);
+        Ok(Self {
+            rate_diff: Axes::new(d(cfg.rate_lipschitz.h), d(cfg.rate_lipschitz.v)),
+            rotor_decay: model.rotor_time_constant().map(|tc| (-dt / tc).exp()),
+            smdo: Smdo::new(cfg.smdo_k1, cfg.smdo_gamma_s, dt)?,
+            model,
+            cfg,
+            rotor: Axes::splat(0.0),
+            prev_duty: Axes::splat(0.0),
+            prev_thrust: Axes::splat(0.0),
+            initialized: false,
+        })
+    }
+
+    /// Initialises from a measurement (bumpless start or restart): differentiators at the
+    /// measured angles with zero rate, rotor states at the duty now applied (its steady
+    /// state), the SMDO at `s = 0` with a zero disturbance estimate.
+    pub fn reset(&mut self, m: &Measurement) {
+        let rate = if m.rate.is_finite() {
+            m.rate
+        } else {
+            Axes::splat(0.0)
+        };
+        self.rate_diff.h.reset(m.angle.h, rate.h);
+        self.rate_diff.v.reset(m.angle.v, rate.v);
+        self.rotor = m.applied_duty;
+        self.prev_duty = m.applied_duty;
+        self.prev_thrust = self.model.thrust(self.rotor);
+        let f1 = self.model.f1(m.angle, rate, self.rotor);
+        let g1 = self.model.g1(m.angle.v);
+        self.smdo.reset(rate, f1, g1, Axes::splat(0.0));
+        self.initialized = true;
+    }
+
+    /// The rate estimates alone (Levant differentiators), so a service can time them.
+    #[inline]
+    pub fn estimate_rates(&mut self, m: &Measurement) -> Axes<f64> {
+        let r = Axes::new(
+            self.rate_diff.h.step(m.angle.h),
+            self.rate_diff.v.step(m.angle.v),
+        );
+        if m.rate.is_finite() {
+            m.rate
+        } else {
+            r
+        }
+    }
+
+    /// One tick: measurement k and the `delta1` of command k-1 (`None` before the first command).
+    pub fn step(&mut self, m: &Measurement, prev_delta1: Option<Axes<f64>>) -> Estimate {
+        if !self.initialized {
+            self.reset(m);
+            return Estimate {
+                angle: m.angle,
+                rate: if m.rate.is_finite() {
+                    m.rate
+                } else {
+                    Axes::splat(0.0)
+                },
+                rotor: self.rotor,
+                disturbance: Axes::splat(0.0),
+                smdo_s: Axes::splat(0.0),
+            };
+        }
+        let rate = self.estimate_rates(m);
+        // The duty applied over [t_{k-1}, t_k) was reported with measurement k-1.
+        self.rotor = self.rotor.zip(self.rotor_decay, |x, a| a * x)
+            + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
+        self.prev_duty = m.applied_duty;
+        let f1 = self.model.f1(m.angle, rate, self.rotor);
+        let g1 = self.model.g1(m.angle.v);
+        let input = match (self.cfg.smdo_input, prev_delta1) {
+            (SmdoInput::Delta1, Some(d)) if d.is_finite() => d,
+            _ => self.prev_thrust,
+        };
+        let (s, disturbance) = self.smdo.step(rate, f1, g1, input);
+        self.prev_thrust = self.model.thrust(self.rotor);
+        Estimate {
+            angle: m.angle,
+            rate,
+            rotor: self.rotor,
+            disturbance,
+            smdo_s: s,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The identity of spec section 2: the paper's form `s = sigma + xi`, with `sigma` the
+    /// integral sliding surface and `xi` integrated per eq. 21, equals the velocity form
+    /// `x2(0) - x2 + int (f1 + g1 delta1 - v)` that the observer uses. Both are integrated
+    /// here by the same left rectangle rule on the same smooth signals; the two differ only by
+    /// the discretisation of `int e' = e - e(0)`, which is O(T).
+    #[test]
+    fn smdo_identity_holds_numerically() {
+        let dt = 1e-4;
+        let lam = Axes::new(2.0, 3.0);
+        let mut smdo = Smdo::new(Axes::new(1.0, 2.0), Axes::splat(0.05), dt).unwrap();
+        // Smooth made-up signals standing in for the loop's.
+        let x1 = |t: f64| Axes::new(0.3 * (1.3 * t).sin(), -0.2 + 0.1 * (0.7 * t).cos());
+        let x2 = |t: f64| Axes::new(0.39 * (1.3 * t).cos(), -0.07 * (0.7 * t).sin());
+        let xd = |t: f64| Axes::new(0.5 * (0.9 * t).sin(), 0.1 * t.sin());
+        let xd1 = |t: f64| Axes::new(0.45 * (0.9 * t).cos(), 0.1 * t.cos());
+        let xd2 = |t: f64| Axes::new(-0.405 * (0.9 * t).sin(), -0.1 * t.sin());
+        let f1 = |t: f64| Axes::new(0.2 * t.cos(), -0.5 + 0.1 * t);
+        let g1 = |_t: f64| Axes::new(4.0, 4.3);
+        let delta1 = |t: f64| Axes::new(0.05 * t.sin(), 0.6 + 0.01 * t);
+        smdo.reset(x2(0.0), f1(0.0), g1(0.0), Axes::splat(0.0));
+        let e = |t: f64| xd(t) - x1(t);
+        let ed = |t: f64| xd1(t) - x2(t);
+        let (e0, ed0) = (e(0.0), ed(0.0));
+        let mut int_e = Axes::splat(0.0);
+        let mut xi = Axes::splat(0.0);
+        let mut prev_v = Axes::splat(0.0);
+        let mut worst: f64 = 0.0;
+        for k in 1..=50_000 {
+            let (tp, t) = ((k - 1) as f64 * dt, k as f64 * dt);
+            int_e = int_e + e(tp) * dt;
+            xi = xi
+                + (-xd2(tp) - lam * ed(tp) * 2.0 - lam * lam * e(tp)
+                    + f1(tp)
+                    + g1(tp) * delta1(tp)
+                    - prev_v)
+                    * dt;
+            let sigma = ed(t) + lam * e(t) * 2.0 + lam * lam * int_e - ed0 - lam * e0 * 2.0;
+            let (s, _) = smdo.step(x2(t), f1(t), g1(t), delta1(tp));
+            prev_v = s.zip(Axes::new(1.0, 2.0), |s, k| k * sgn(s));
+            // The observer's v at this tick came from its own s; the paper's form must agree.
+            let paper_s = sigma + xi;
+            worst = worst
+                .max((paper_s.h - s.h).abs())
+                .max((paper_s.v - s.v).abs());
+        }
+        assert!(
+            worst < 5e-3,
+            "velocity form and paper form differ by {worst}"
+        );
+    }
+
+    /// With a constant disturbance d, `v_eq_hat` converges to `-d`.
+    #[test]
+    fn smdo_estimates_a_constant_disturbance() {
+        let dt = 1e-3;
+        let mut smdo = Smdo::new(Axes::splat(2.0), Axes::splat(0.05), dt).unwrap();
+        let d = Axes::new(0.7, -0.4);
+        let (f1, g1, thrust) = (
+            Axes::new(0.1, -1.0),
+            Axes::new(4.0, 4.3),
+            Axes::new(0.0, 0.3),
+        );
+        // Simulate x2' = f1 + g1 thrust + d exactly (constant terms).
+        let mut x2 = Axes::splat(0.0);
+        smdo.reset(x2, f1, g1, Axes::splat(0.0));
+        let mut est = Axes::splat(0.0);
+        for _ in 0..5000 {
+            x2 = x2 + (f1 + g1 * thrust + d) * dt;
+            est = smdo.step(x2, f1, g1, thrust).1;
+        }
+        assert!(
+            (est.h + d.h).abs() < 0.02 && (est.v + d.v).abs() < 0.02,
+            "{est:?}"
+        );
+    }
+
+    #[test]
+    fn rotor_propagation_is_exact_first_order_lag() {
+        let model = Model::default();
+        let mut obs = Observer::new(model, ObserverConfig::default(), 1e-3).unwrap();
+        let mut m = Measurement::default();
+        obs.step(&m, None);
+        m.applied_duty = Axes::new(0.5, 0.8);
+        obs.step(&m, None);
+        let mut last = Estimate::default();
+        for _ in 0..1000 {
+            last = obs.step(&m, None);
+        }
+        // After 1 s the lag has gone 1 - exp(-1/T) of the way.
+        let want = Axes::new(
+            0.5 * (1.0 - (-1.0 / model.p.t_tr).exp()),
+            0.8 * (1.0 - (-1.0 / model.p.t_mr).exp()),
+        );
+        assert!((last.rotor.h - want.h).abs() < 1e-12 && (last.rotor.v - want.v).abs() < 1e-12);
+    }
+}

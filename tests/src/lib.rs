@@ -1,0 +1,1 @@
+//! System tests are in `cli.rs`.
