@@ -1,1 +1,278 @@
+//! The `trms` command-line tool, end to end: outputs, file formats, and errors for bad input.
 
+use trms_system_tests::{trms, Scratch};
+
+fn stdout(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A failure must be one clear line and a non-zero exit, never a panic.
+fn assert_clean_failure(o: &std::process::Output, needle: &str) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "should fail: {err}");
+    assert!(!err.contains("panicked"), "panicked: {err}");
+    assert_eq!(err.trim().lines().count(), 1, "one line expected: {err}");
+    assert!(err.contains(needle), "`{needle}` not in: {err}");
+}
+
+#[test]
+fn sim_json_summary_has_the_documented_fields() {
+    let o = trms(&["sim", "--scenario", "square", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("JSON on stdout");
+    assert_eq!(v["scenario"], "square");
+    assert_eq!(v["controller"], "smdo-smc");
+    assert_eq!(v["cycles"], 50_001);
+    for key in ["error_index", "control_index", "chattering"] {
+        for ax in ["h", "v"] {
+            let x = v[key][ax]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key}.{ax} missing"));
+            assert!(x.is_finite() && x >= 0.0, "{key}.{ax} = {x}");
+        }
+    }
+    assert_eq!(v["index_samples"], 1001);
+}
+
+#[test]
+fn sim_out_writes_trajectory_summary_and_plots() {
+    let dir = Scratch::new("simout");
+    let out = dir.path("run");
+    let o = trms(&[
+        "sim",
+        "--scenario",
+        "sine",
+        "--controller",
+        "pid",
+        "--duration",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut rd = csv::Reader::from_path(out.join("trajectory.csv")).unwrap();
+    let headers: Vec<String> = rd.headers().unwrap().iter().map(String::from).collect();
+    for col in [
+        "t",
+        "seq",
+        "ref_h",
+        "ref_v",
+        "a_h",
+        "a_v",
+        "omega_h_true",
+        "omega_h_est",
+        "u_hh_est",
+        "dist_v",
+        "delta1_h",
+        "U_h",
+        "U_v",
+    ] {
+        assert!(
+            headers.iter().any(|h| h == col),
+            "column {col} missing from {headers:?}"
+        );
+    }
+    let rows = rd.records().count();
+    assert_eq!(rows, 2001, "one row per tick including t = 2 s");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["controller"], "pid");
+    for png in ["angles.png", "controls.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap();
+        assert!(
+            bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
+            "{png} is not a PNG"
+        );
+        assert!(
+            bytes.len() > 10_000,
+            "{png} is suspiciously small ({} bytes)",
+            bytes.len()
+        );
+    }
+}
+
+#[test]
+fn open_loop_replays_inputs_at_the_given_times() {
+    let dir = Scratch::new("openloop");
+    let inputs = dir.path("in.csv");
+    // 0.7 main-rotor duty from the rest pitch for 900 s: settles at the closed-form pitch -0.083.
+    let mut s = String::from("t,U_h,U_v\n");
+    for i in 0..=900 {
+        s += &format!("{i},0,0.7\n");
+    }
+    std::fs::write(&inputs, s).unwrap();
+    let out = dir.path("out.csv");
+    let o = trms(&[
+        "sim",
+        "--open-loop",
+        inputs.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--x0",
+        "0,-0.9326,0,0,0,0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut rd = csv::Reader::from_path(&out).unwrap();
+    assert_eq!(
+        rd.headers().unwrap().iter().collect::<Vec<_>>(),
+        ["t", "a_h", "a_v", "Omega_h", "Omega_v", "u_hh", "u_vv"]
+    );
+    let rows: Vec<Vec<f64>> = rd
+        .records()
+        .map(|r| r.unwrap().iter().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 901);
+    assert_eq!(rows[0][0], 0.0);
+    assert_eq!(rows[0][2], -0.9326);
+    assert_eq!(rows[900][0], 900.0);
+    assert!(
+        (rows[900][2] - (-0.083)).abs() < 2e-3,
+        "final pitch {}",
+        rows[900][2]
+    );
+    assert!((rows[900][6] - 0.7).abs() < 1e-6);
+}
+
+#[test]
+fn tables_json_has_every_cell() {
+    let o = trms(&["tables", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 12);
+    for r in ["square", "sine"] {
+        for ax in ["h", "v"] {
+            for c in ["smdo-smc", "pid", "smc"] {
+                let row = rows
+                    .iter()
+                    .find(|x| x["reference"] == r && x["axis"] == ax && x["controller"] == c)
+                    .unwrap_or_else(|| panic!("{r}/{ax}/{c} missing"));
+                assert!(row["error_index"].as_f64().unwrap().is_finite());
+                assert!(row["control_index"].as_f64().unwrap().is_finite());
+            }
+        }
+    }
+    // The human table mentions the paper's figures beside ours.
+    let human = stdout(&trms(&["tables"]));
+    assert!(
+        human.contains("80.60") && human.contains("optimal"),
+        "{human}"
+    );
+}
+
+#[test]
+fn bad_input_is_one_clear_line() {
+    let dir = Scratch::new("badinput");
+    assert_clean_failure(
+        &trms(&["sim", "--scenario", "nope"]),
+        "unknown scenario `nope`",
+    );
+    assert_clean_failure(
+        &trms(&["sim", "--scenario", "square", "--controller", "lqr"]),
+        "unknown controller `lqr`",
+    );
+    assert_clean_failure(
+        &trms(&[
+            "sim",
+            "--scenario",
+            "square",
+            "--config",
+            "/nonexistent/x.toml",
+        ]),
+        "cannot read config",
+    );
+    let bad = dir.path("bad.toml");
+    std::fs::write(&bad, "[plant]\nl_mm = 1\n").unwrap();
+    assert_clean_failure(
+        &trms(&[
+            "sim",
+            "--scenario",
+            "square",
+            "--config",
+            bad.to_str().unwrap(),
+        ]),
+        "l_mm",
+    );
+    std::fs::write(&bad, "[plant]\nt_mr = -1\n").unwrap();
+    assert_clean_failure(
+        &trms(&["tables", "--config", bad.to_str().unwrap()]),
+        "t_mr",
+    );
+    std::fs::write(&bad, "[plant\n").unwrap();
+    assert_clean_failure(
+        &trms(&[
+            "sim",
+            "--scenario",
+            "square",
+            "--config",
+            bad.to_str().unwrap(),
+        ]),
+        "bad config",
+    );
+    let csv = dir.path("in.csv");
+    let out = dir.path("out.csv");
+    let (c, o) = (csv.to_str().unwrap(), out.to_str().unwrap());
+    std::fs::write(&csv, "t,U_h\n0,0\n").unwrap();
+    assert_clean_failure(
+        &trms(&["sim", "--open-loop", c, "--out", o]),
+        "missing column `U_v`",
+    );
+    std::fs::write(&csv, "t,U_h,U_v\n0,0,abc\n").unwrap();
+    assert_clean_failure(&trms(&["sim", "--open-loop", c, "--out", o]), "line 2");
+    std::fs::write(&csv, "t,U_h,U_v\n1,0,0\n0.5,0,0\n").unwrap();
+    assert_clean_failure(
+        &trms(&["sim", "--open-loop", c, "--out", o]),
+        "does not increase",
+    );
+    std::fs::write(&csv, "t,U_h,U_v\n").unwrap();
+    assert_clean_failure(
+        &trms(&["sim", "--open-loop", c, "--out", o]),
+        "no input rows",
+    );
+    std::fs::write(&csv, "t,U_h,U_v\n0,0,0\n").unwrap();
+    assert_clean_failure(
+        &trms(&["sim", "--open-loop", c, "--out", o, "--x0", "1,2,3"]),
+        "--x0 needs 6",
+    );
+    assert_clean_failure(
+        &trms(&["sim", "--open-loop", "/nonexistent.csv", "--out", o]),
+        "cannot read",
+    );
+    assert_clean_failure(
+        &trms(&["sim", "--scenario", "square", "--duration", "-1"]),
+        "duration",
+    );
+}
+
+#[test]
+fn config_prints_a_loadable_default() {
+    let dir = Scratch::new("config");
+    let o = trms(&["config"]);
+    assert!(o.status.success());
+    let p = dir.path("default.toml");
+    std::fs::write(&p, &o.stdout).unwrap();
+    let a = trms(&[
+        "sim",
+        "--scenario",
+        "sine",
+        "--duration",
+        "3",
+        "--json",
+        "--config",
+        p.to_str().unwrap(),
+    ]);
+    let b = trms(&["sim", "--scenario", "sine", "--duration", "3", "--json"]);
+    let strip = |o: &std::process::Output| {
+        let mut v: serde_json::Value = serde_json::from_str(&stdout(o)).unwrap();
+        v.as_object_mut().unwrap().remove("wall_time_ms");
+        v
+    };
+    assert_eq!(
+        strip(&a),
+        strip(&b),
+        "the printed default config must reproduce the built-in run"
+    );
+}

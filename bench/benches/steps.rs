@@ -1,1 +1,112 @@
-fn main() {}
+//! Micro-benchmarks of every step function of the control core, and whole-scenario
+//! throughput. Run with `cargo bench -p trms-bench`; criterion reports medians with
+//! confidence intervals in `target/criterion/`.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use trms_core::config::Config;
+use trms_core::control::LawKind;
+use trms_core::levant::{Levant1, Levant2};
+use trms_core::model::{Model, PlantInputs, RateState};
+use trms_core::plant::{Faults, Measurement, Plant};
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::sim::{build_loop, run_closed_loop};
+use trms_core::Axes;
+
+fn plant(c: &mut Criterion) {
+    let model = Model::default();
+    let x0 = RateState {
+        angle: Axes::new(0.1, -0.2),
+        rate: Axes::new(0.1, 0.2),
+        rotor: Axes::new(0.2, 0.7),
+    };
+    let mut p = Plant::new(model, &x0, Faults::default(), 1e-3);
+    c.bench_function("plant_step_1ms_rk4", |b| {
+        b.iter(|| p.advance(black_box(Axes::new(0.2, 0.8)), 1e-3))
+    });
+    let inp = PlantInputs {
+        duty: Axes::new(0.2, 0.8),
+        thrust_scale: Axes::splat(1.0),
+        load_torque: Axes::splat(0.0),
+    };
+    let x = [0.1, -0.2, 0.001, 0.002, 0.2, 0.7];
+    c.bench_function("plant_derivative", |b| {
+        b.iter(|| model.derivative(black_box(&x), &inp))
+    });
+}
+
+fn levant(c: &mut Criterion) {
+    let mut d1 = Levant1::new(2.0, 1e-3);
+    let mut d2 = Levant2::new(2.0, 1e-3);
+    let mut k = 0u64;
+    c.bench_function("levant1_step", |b| {
+        b.iter(|| {
+            k += 1;
+            d1.step(black_box((k as f64 * 1e-3).sin()))
+        })
+    });
+    c.bench_function("levant2_step", |b| {
+        b.iter(|| {
+            k += 1;
+            d2.step(black_box((k as f64 * 1e-3).sin()))
+        })
+    });
+}
+
+fn observer_controller(c: &mut Criterion) {
+    let cfg = Config::default();
+    let sc = Scenario::new(ScenarioName::Sine, &cfg.model().unwrap());
+    let (mut obs, mut ctl) = build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+    let mut m = Measurement {
+        angle: Axes::new(0.0, -0.5),
+        rate: Axes::splat(f64::NAN),
+        applied_duty: Axes::new(0.1, 0.8),
+    };
+    let est = obs.step(&m, None);
+    let mut k = 0u64;
+    c.bench_function("observer_step", |b| {
+        b.iter(|| {
+            k += 1;
+            m.angle.h = 1e-4 * (k % 100) as f64;
+            obs.step(black_box(&m), Some(Axes::new(0.1, 0.6)))
+        })
+    });
+    c.bench_function("controller_step_smdo_smc", |b| {
+        b.iter(|| {
+            k += 1;
+            ctl.step(k, black_box(&est))
+        })
+    });
+    c.bench_function("observer_plus_controller_step", |b| {
+        b.iter(|| {
+            k += 1;
+            m.angle.h = 1e-4 * (k % 100) as f64;
+            let e = obs.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
+            ctl.step(k, &e)
+        })
+    });
+    for law in [LawKind::Pid, LawKind::Smc] {
+        let (_, mut ctl) = build_loop(&cfg, &sc, law).unwrap();
+        c.bench_function(&format!("controller_step_{}", law.name()), |b| {
+            b.iter(|| {
+                k += 1;
+                ctl.step(k, black_box(&est))
+            })
+        });
+    }
+}
+
+fn scenario(c: &mut Criterion) {
+    let cfg = Config::default();
+    let mut g = c.benchmark_group("scenario_50s");
+    g.sample_size(10);
+    for name in [ScenarioName::Square, ScenarioName::Sine] {
+        let sc = Scenario::new(name, &cfg.model().unwrap());
+        g.bench_function(name.name(), |b| {
+            b.iter(|| run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, 50.0, |_| {}).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, plant, levant, observer_controller, scenario);
+criterion_main!(benches);

@@ -1,1 +1,54 @@
-fn main() {}
+//! `trms`: the command-line tool of the TRMS control stack.
+//!
+//! Errors end the program with one line on stderr and a non-zero exit status:
+//! 1 for a run-time failure (unreadable file, bad configuration, bad CSV), 2 for a usage error.
+
+mod cmd;
+mod plot;
+mod report;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "trms",
+    version,
+    about = "Twin rotor MIMO system: SMDO-SMC control stack"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in-process (closed loop), or replay recorded inputs open loop.
+    Sim(cmd::sim::SimArgs),
+    /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
+    Tables(cmd::tables::TablesArgs),
+    /// Tune a controller's gains on the configured model (coordinate search).
+    Tune(cmd::tune::TuneArgs),
+    /// Print the default configuration as TOML (a starting point for your own).
+    Config,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(a) => cmd::sim::run(a),
+        Command::Tables(a) => cmd::tables::run(a),
+        Command::Tune(a) => cmd::tune::run(a),
+        Command::Config => {
+            print!("{}", trms_core::config::Config::default().to_toml_string());
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("trms: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -49,7 +49,7 @@ pub struct ReferenceConfig {
 impl Default for ReferenceConfig {
     fn default() -> Self {
         Self {
-            prefilter_omega_rad_s: Axes::new(2.0, 2.0),
+            prefilter_omega_rad_s: Axes::new(2.0, 4.0),
         }
     }
 }

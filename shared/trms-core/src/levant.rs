@@ -10,8 +10,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The sign function of sliding mode theory: `sgn(0) = 0` (unlike `f64::signum`).
 #[inline]
-fn sgn(x: f64) -> f64 {
+pub fn sgn(x: f64) -> f64 {
     if x > 0.0 {
         1.0
     } else if x < 0.0 {
@@ -19,12 +20,6 @@ fn sgn(x: f64) -> f64 {
     } else {
         0.0
     }
-}
-
-/// `|x|^p sgn(x)`.
-#[inline]
-fn spow(x: f64, p: f64) -> f64 {
-    x.abs().powf(p) * sgn(x)
 }
 
 /// First-order Levant differentiator.
@@ -60,9 +55,17 @@ impl Levant1 {
     /// One sample; returns the derivative estimate.
     #[inline]
     pub fn step(&mut self, f: f64) -> f64 {
+        self.step_with_input(f, 0.0)
+    }
+
+    /// One sample when part of `f''` is known (`known_f2`, e.g. from a model): the
+    /// differentiator then only has to follow the unknown rest, so `L` bounds
+    /// `|f'' - known_f2|` and can be much smaller, which means much less noise.
+    #[inline]
+    pub fn step_with_input(&mut self, f: f64, known_f2: f64) -> f64 {
         let e = self.z0 - f;
         let z0_dot = -self.mu1 * e.abs().sqrt() * sgn(e) + self.z1;
-        let z1_dot = -self.mu2 * sgn(e);
+        let z1_dot = -self.mu2 * sgn(e) + known_f2;
         self.z0 += self.dt * z0_dot;
         self.z1 += self.dt * z1_dot;
         self.z1
@@ -72,7 +75,10 @@ impl Levant1 {
 /// Second-order Levant differentiator (estimates `f`, `f'`, `f''`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Levant2 {
-    l: f64,
+    /// Gains 2 L^(1/3), 1.5 L^(1/2), 1.1 L, precomputed.
+    k0: f64,
+    k1: f64,
+    k2: f64,
     dt: f64,
     pub z0: f64,
     pub z1: f64,
@@ -83,7 +89,9 @@ impl Levant2 {
     /// `lipschitz` bounds `|f'''|`.
     pub fn new(lipschitz: f64, dt: f64) -> Self {
         Self {
-            l: lipschitz,
+            k0: 2.0 * lipschitz.cbrt(),
+            k1: 1.5 * lipschitz.sqrt(),
+            k2: 1.1 * lipschitz,
             dt,
             z0: 0.0,
             z1: 0.0,
@@ -99,10 +107,19 @@ impl Levant2 {
 
     #[inline]
     pub fn step(&mut self, f: f64) -> f64 {
-        let l = self.l;
-        let v0 = -2.0 * l.cbrt() * spow(self.z0 - f, 2.0 / 3.0) + self.z1;
-        let v1 = -1.5 * l.sqrt() * spow(self.z1 - v0, 0.5) + self.z2;
-        let v2 = -1.1 * l * sgn(self.z2 - v1);
+        self.step_with_input(f, 0.0)
+    }
+
+    /// As [`Levant1::step_with_input`]: `known_f2` is the known part of `f''`; `z2` then
+    /// estimates the unknown rest and `L` bounds its derivative.
+    #[inline]
+    pub fn step_with_input(&mut self, f: f64, known_f2: f64) -> f64 {
+        let e0 = self.z0 - f;
+        // |e|^(2/3) as cbrt(e^2): exact and much cheaper than powf.
+        let v0 = -self.k0 * (e0 * e0).cbrt() * sgn(e0) + self.z1;
+        let e1 = self.z1 - v0;
+        let v1 = -self.k1 * e1.abs().sqrt() * sgn(e1) + self.z2 + known_f2;
+        let v2 = -self.k2 * sgn(self.z2 - v1);
         self.z0 += self.dt * v0;
         self.z1 += self.dt * v1;
         self.z2 += self.dt * v2;
@@ -144,9 +161,13 @@ impl Differentiator {
     }
     #[inline]
     pub fn step(&mut self, f: f64) -> f64 {
+        self.step_with_input(f, 0.0)
+    }
+    #[inline]
+    pub fn step_with_input(&mut self, f: f64, known_f2: f64) -> f64 {
         match self {
-            Self::First(d) => d.step(f),
-            Self::Second(d) => d.step(f),
+            Self::First(d) => d.step_with_input(f, known_f2),
+            Self::Second(d) => d.step_with_input(f, known_f2),
         }
     }
     /// Current estimate of the signal itself (filtered).

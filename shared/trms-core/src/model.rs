@@ -143,6 +143,18 @@ impl Model {
         )
     }
 
+    /// Tail thrust alone, N (for per-axis inversions).
+    #[inline]
+    pub fn thrust_h(&self, u: f64) -> f64 {
+        self.p.kbal * self.p.p_h2.eval(self.p.p_h1.eval(u.clamp(-1.0, 1.0)))
+    }
+
+    /// Main thrust alone, N.
+    #[inline]
+    pub fn thrust_v(&self, u: f64) -> f64 {
+        self.p.kbal * self.p.p_v2.eval(self.p.p_v1.eval(u.clamp(-1.0, 1.0)))
+    }
+
     /// `J1 = d rho1 / d x3` in N per unit duty (paper eq. 37), by the chain rule.
     #[inline]
     pub fn thrust_slope(&self, rotor: Axes<f64>) -> Axes<f64> {
@@ -190,9 +202,16 @@ impl Model {
     pub fn derivative(&self, x: &[f64; 6], inp: &PlantInputs) -> [f64; 6] {
         let s = MomentumState::from_array(x);
         let p = &self.p;
-        let thrust = self.thrust(s.rotor) * inp.thrust_scale;
-        let rate = self.rates(&s);
+        // Rotor speeds once: they feed both the thrusts and the reaction terms of the rates.
+        let w = self.rotor_speed(s.rotor);
+        let thrust =
+            Axes::new(p.kbal * p.p_h2.eval(w.h), p.kbal * p.p_v2.eval(w.v)) * inp.thrust_scale;
         let (sv, cv) = s.angle.v.sin_cos();
+        let j_h = self.d * sv * sv + self.e * cv * cv + self.f;
+        let rate = Axes::new(
+            (s.momentum.h + p.j_mr * w.v * cv) / j_h,
+            (s.momentum.v + p.j_tr * w.h) / self.j_v,
+        );
         let dh_h = thrust.h * p.l_t * cv - p.f_h * rate.h + inp.load_torque.h;
         let dh_v = thrust.v * p.l_m - p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
             - rate.h * rate.h * self.centrifugal * cv * sv
@@ -223,6 +242,20 @@ impl Model {
             (-p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
                 - rate.h * rate.h * self.centrifugal * cv * sv)
                 / self.j_v,
+        )
+    }
+
+    /// The rotor reaction accelerations of eq. 7 that eq. 12 moves into the disturbance `d`:
+    /// a rotor speeding up pushes the beam the other way. Known from the rotor state and the
+    /// applied duty, so the observer can remove them from what the SMDO has to estimate.
+    #[inline]
+    pub fn rotor_reaction(&self, pitch: f64, rotor: Axes<f64>, duty: Axes<f64>) -> Axes<f64> {
+        let p = &self.p;
+        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
+        Axes::new(
+            p.j_mr / p.t_mr * (duty.v - u.v) * p.p_v1.eval_derivative(u.v) * pitch.cos()
+                / self.j_h(pitch),
+            p.j_tr / p.t_tr * (duty.h - u.h) * p.p_h1.eval_derivative(u.h) / self.j_v,
         )
     }
 

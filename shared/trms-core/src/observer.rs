@@ -10,6 +10,7 @@
 //!   `1/(gamma s + 1)^4`, discretised exactly.
 
 use crate::axes::Axes;
+use crate::levant::sgn;
 use crate::levant::{Differentiator, DifferentiatorOrder};
 use crate::lti::{fourth_order_lowpass, DiscreteLti, LtiError};
 use crate::model::Model;
@@ -23,9 +24,10 @@ use serde::{Deserialize, Serialize};
 pub enum SmdoInput {
     /// The paper's form: the controller's virtual control `delta1` of the previous command.
     /// While the input saturates, `delta1 - rho1` leaks into the estimate (clip `delta1`).
-    #[default]
     Delta1,
     /// The thrust estimate `rho1(x3_hat)`: the estimate is then of the disturbance alone.
+    /// The default: measured better on this rig (see the README).
+    #[default]
     Thrust,
 }
 
@@ -41,16 +43,25 @@ pub struct ObserverConfig {
     /// SMDO filter time constant `gamma` per axis, s.
     pub smdo_gamma_s: Axes<f64>,
     pub smdo_input: SmdoInput,
+    /// Feed the model's angular acceleration `f1 + g1 rho1(x3_hat)` into the rate
+    /// differentiators, which then only follow the unmodelled rest (`rate_lipschitz` bounds
+    /// that rest): far less noise from quantized angles than differentiating blind.
+    pub rate_model_feedforward: bool,
+    /// Model the rotor reaction terms of eq. 7 (known from the rotor state and the applied
+    /// duty) instead of leaving them in `d` for the SMDO, as the paper's eq. 12 does.
+    pub model_rotor_reaction: bool,
 }
 
 impl Default for ObserverConfig {
     fn default() -> Self {
         Self {
             rate_differentiator: DifferentiatorOrder::Second,
-            rate_lipschitz: Axes::new(4.0, 8.0),
-            smdo_k1: Axes::new(4.0, 6.0),
-            smdo_gamma_s: Axes::new(0.05, 0.05),
-            smdo_input: SmdoInput::Delta1,
+            rate_lipschitz: Axes::new(2.79, 9.06),
+            smdo_k1: Axes::new(0.69, 2.73),
+            smdo_gamma_s: Axes::new(1.91, 0.633),
+            smdo_input: SmdoInput::Thrust,
+            rate_model_feedforward: false,
+            model_rotor_reaction: false,
         }
     }
 }
@@ -68,17 +79,9 @@ pub struct Estimate {
     pub disturbance: Axes<f64>,
     /// The SMDO's auxiliary sliding variable `s`, rad/s.
     pub smdo_s: Axes<f64>,
-}
-
-#[inline]
-fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
+    /// Modelled rotor reaction accelerations (zero unless `model_rotor_reaction`), rad/s^2;
+    /// the controller treats them as part of `f1`.
+    pub reaction: Axes<f64>,
 }
 
 /// The SMDO on its own (velocity form), so it can be tested against the paper's form.
@@ -166,6 +169,8 @@ pub struct Observer {
     rotor: Axes<f64>,
     prev_duty: Axes<f64>,
     prev_thrust: Axes<f64>,
+    /// Model acceleration at the last tick, fed to the differentiators (zero when disabled).
+    prev_accel: Axes<f64>,
     smdo: Smdo,
     initialized: bool,
 }
@@ -182,6 +187,7 @@ impl Observer {
             rotor: Axes::splat(0.0),
             prev_duty: Axes::splat(0.0),
             prev_thrust: Axes::splat(0.0),
+            prev_accel: Axes::splat(0.0),
             initialized: false,
         })
     }
@@ -202,6 +208,11 @@ impl Observer {
         self.prev_thrust = self.model.thrust(self.rotor);
         let f1 = self.model.f1(m.angle, rate, self.rotor);
         let g1 = self.model.g1(m.angle.v);
+        self.prev_accel = if self.cfg.rate_model_feedforward {
+            f1 + g1 * self.prev_thrust
+        } else {
+            Axes::splat(0.0)
+        };
         self.smdo.reset(rate, f1, g1, Axes::splat(0.0));
         self.initialized = true;
     }
@@ -209,9 +220,10 @@ impl Observer {
     /// The rate estimates alone (Levant differentiators), so a service can time them.
     #[inline]
     pub fn estimate_rates(&mut self, m: &Measurement) -> Axes<f64> {
+        let a = self.prev_accel;
         let r = Axes::new(
-            self.rate_diff.h.step(m.angle.h),
-            self.rate_diff.v.step(m.angle.v),
+            self.rate_diff.h.step_with_input(m.angle.h, a.h),
+            self.rate_diff.v.step_with_input(m.angle.v, a.v),
         );
         if m.rate.is_finite() {
             m.rate
@@ -234,6 +246,7 @@ impl Observer {
                 rotor: self.rotor,
                 disturbance: Axes::splat(0.0),
                 smdo_s: Axes::splat(0.0),
+                reaction: Axes::splat(0.0),
             };
         }
         let rate = self.estimate_rates(m);
@@ -241,7 +254,13 @@ impl Observer {
         self.rotor = self.rotor.zip(self.rotor_decay, |x, a| a * x)
             + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
         self.prev_duty = m.applied_duty;
-        let f1 = self.model.f1(m.angle, rate, self.rotor);
+        let reaction = if self.cfg.model_rotor_reaction {
+            self.model
+                .rotor_reaction(m.angle.v, self.rotor, m.applied_duty)
+        } else {
+            Axes::splat(0.0)
+        };
+        let f1 = self.model.f1(m.angle, rate, self.rotor) + reaction;
         let g1 = self.model.g1(m.angle.v);
         let input = match (self.cfg.smdo_input, prev_delta1) {
             (SmdoInput::Delta1, Some(d)) if d.is_finite() => d,
@@ -249,12 +268,16 @@ impl Observer {
         };
         let (s, disturbance) = self.smdo.step(rate, f1, g1, input);
         self.prev_thrust = self.model.thrust(self.rotor);
+        if self.cfg.rate_model_feedforward {
+            self.prev_accel = f1 + g1 * self.prev_thrust;
+        }
         Estimate {
             angle: m.angle,
             rate,
             rotor: self.rotor,
             disturbance,
             smdo_s: s,
+            reaction,
         }
     }
 }

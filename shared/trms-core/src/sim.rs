@@ -71,6 +71,80 @@ pub fn build_loop(
     Ok((observer, Controller::new(reference, law)))
 }
 
+/// One row of `trajectory.csv`: the schema shared by `trms sim` and the logger service, so
+/// the two files can be compared column by column.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrajectoryRow {
+    pub t: f64,
+    pub seq: u64,
+    /// Raw reference (what the indices compare against), rad.
+    pub ref_raw_h: f64,
+    pub ref_raw_v: f64,
+    /// Smoothed reference x1d fed to the controller, rad.
+    pub ref_h: f64,
+    pub ref_v: f64,
+    /// Measured (quantized) angles, rad.
+    pub a_h: f64,
+    pub a_v: f64,
+    /// True angles (simulation only; NaN on hardware), rad.
+    pub a_h_true: f64,
+    pub a_v_true: f64,
+    /// True rates (simulation only), rad/s.
+    pub omega_h_true: f64,
+    pub omega_v_true: f64,
+    /// Estimated rates, rad/s.
+    pub omega_h_est: f64,
+    pub omega_v_est: f64,
+    /// Estimated filtered rotor inputs x3, duty.
+    pub u_hh_est: f64,
+    pub u_vv_est: f64,
+    /// SMDO disturbance estimate v_eq_hat (estimates -d), rad/s^2.
+    pub dist_h: f64,
+    pub dist_v: f64,
+    /// Virtual control of command k, N.
+    pub delta1_h: f64,
+    pub delta1_v: f64,
+    /// Duty applied over [t_k, t_k+1).
+    #[serde(rename = "U_h")]
+    pub u_h: f64,
+    #[serde(rename = "U_v")]
+    pub u_v: f64,
+    /// Duty of command k (applied at tick k+1).
+    pub cmd_h: f64,
+    pub cmd_v: f64,
+}
+
+impl From<&TickRecord> for TrajectoryRow {
+    fn from(r: &TickRecord) -> Self {
+        Self {
+            t: r.t_s,
+            seq: r.k,
+            ref_raw_h: r.reference.raw.h,
+            ref_raw_v: r.reference.raw.v,
+            ref_h: r.reference.pos.h,
+            ref_v: r.reference.pos.v,
+            a_h: r.measurement.angle.h,
+            a_v: r.measurement.angle.v,
+            a_h_true: r.truth.angle.h,
+            a_v_true: r.truth.angle.v,
+            omega_h_true: r.truth.rate.h,
+            omega_v_true: r.truth.rate.v,
+            omega_h_est: r.estimate.rate.h,
+            omega_v_est: r.estimate.rate.v,
+            u_hh_est: r.estimate.rotor.h,
+            u_vv_est: r.estimate.rotor.v,
+            dist_h: r.estimate.disturbance.h,
+            dist_v: r.estimate.disturbance.v,
+            delta1_h: r.command.delta1.h,
+            delta1_v: r.command.delta1.v,
+            u_h: r.applied.h,
+            u_v: r.applied.v,
+            cmd_h: r.command.duty.h,
+            cmd_v: r.command.duty.v,
+        }
+    }
+}
+
 /// The summary of one closed-loop run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunSummary {

@@ -20,6 +20,10 @@ pub struct ActuatorLimits {
     pub j1_min: f64,
     /// Lower bound on `cos(pitch)` used when inverting `g1` (the yaw gain vanishes at +-pi/2).
     pub cos_pitch_min: f64,
+    /// How far below the rotor's own filtered state `x3` the SMDO-SMC may command, per axis
+    /// (2 = no limit). Spinning a rotor down is fast and spinning it back up slow (the main
+    /// rotor gains at most ~0.05 N/s near hover), so a deep dip costs seconds of thrust.
+    pub max_duty_below_rotor: Axes<f64>,
 }
 
 impl Default for ActuatorLimits {
@@ -27,8 +31,9 @@ impl Default for ActuatorLimits {
         Self {
             duty_min: Axes::new(-0.65, -1.0),
             duty_max: Axes::new(0.70, 1.0),
-            j1_min: 0.05,
+            j1_min: 0.0315,
             cos_pitch_min: 0.2,
+            max_duty_below_rotor: Axes::new(2.0, 2.23),
         }
     }
 }
@@ -51,13 +56,25 @@ pub struct ThrustMap {
     /// Thrust at `duty_min` and `duty_max`, N.
     pub thrust_min: Axes<f64>,
     pub thrust_max: Axes<f64>,
+    /// Thrust sampled at `TABLE` equal duty steps over each axis's range, for the inverse's
+    /// first guess.
+    table: Axes<[f64; TABLE]>,
 }
+
+const TABLE: usize = 65;
 
 impl ThrustMap {
     pub fn new(model: Model, limits: ActuatorLimits) -> Self {
+        let sample = |g: &dyn Fn(f64) -> f64, lo: f64, hi: f64| {
+            std::array::from_fn(|i| g(lo + (hi - lo) * i as f64 / (TABLE - 1) as f64))
+        };
         Self {
             thrust_min: model.thrust(limits.duty_min),
             thrust_max: model.thrust(limits.duty_max),
+            table: Axes::new(
+                sample(&|u| model.thrust_h(u), limits.duty_min.h, limits.duty_max.h),
+                sample(&|u| model.thrust_v(u), limits.duty_min.v, limits.duty_max.v),
+            ),
             model,
             limits,
         }
@@ -80,44 +97,64 @@ impl ThrustMap {
             .map(|j| j.max(self.limits.j1_min))
     }
 
-    /// Duty giving thrust `f` in steady state (bisection on the monotone range; 40 fixed
-    /// iterations, so its cost is constant and it never allocates).
+    /// Duty giving thrust `f` in steady state. A table look-up brackets the solution in one
+    /// of 64 monotone segments; Newton steps kept inside the segment refine it. Fixed work, no
+    /// allocation.
     #[inline]
     pub fn inverse(&self, f: Axes<f64>) -> Axes<f64> {
         let f = self.clip_thrust(f);
-        let solve = |target: f64,
-                     lo: f64,
-                     hi: f64,
-                     pick: fn(Axes<f64>) -> f64,
-                     mk: fn(f64) -> Axes<f64>| {
-            let (mut a, mut b) = (lo, hi);
-            for _ in 0..40 {
-                let m = 0.5 * (a + b);
-                if pick(self.model.thrust(mk(m))) < target {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            0.5 * (a + b)
-        };
+        let m = &self.model;
+        let lim = &self.limits;
+        let slope_h = |u: f64| m.thrust_slope(Axes::new(u, 0.0)).h;
+        let slope_v = |u: f64| m.thrust_slope(Axes::new(0.0, u)).v;
         Axes::new(
-            solve(
+            invert(
+                &self.table.h,
+                |u| m.thrust_h(u),
+                slope_h,
                 f.h,
-                self.limits.duty_min.h,
-                self.limits.duty_max.h,
-                |a| a.h,
-                |u| Axes::new(u, 0.0),
+                lim.duty_min.h,
+                lim.duty_max.h,
             ),
-            solve(
+            invert(
+                &self.table.v,
+                |u| m.thrust_v(u),
+                slope_v,
                 f.v,
-                self.limits.duty_min.v,
-                self.limits.duty_max.v,
-                |a| a.v,
-                |u| Axes::new(0.0, u),
+                lim.duty_min.v,
+                lim.duty_max.v,
             ),
         )
     }
+}
+
+/// Solves `g(u) = target` for increasing `g` tabulated at `TABLE` points on `[lo, hi]`.
+#[inline]
+fn invert(
+    table: &[f64; TABLE],
+    g: impl Fn(f64) -> f64,
+    dg: impl Fn(f64) -> f64,
+    target: f64,
+    lo: f64,
+    hi: f64,
+) -> f64 {
+    let i = table.partition_point(|&y| y < target).clamp(1, TABLE - 1);
+    let step = (hi - lo) / (TABLE - 1) as f64;
+    let (a, b) = (lo + step * (i - 1) as f64, lo + step * i as f64);
+    let (ya, yb) = (table[i - 1], table[i]);
+    let mut u = if yb > ya {
+        a + (target - ya) / (yb - ya) * step
+    } else {
+        a
+    };
+    for _ in 0..3 {
+        let d = dg(u);
+        if d <= 0.0 {
+            break;
+        }
+        u = (u - (g(u) - target) / d).clamp(a, b);
+    }
+    u
 }
 
 #[cfg(test)]
@@ -138,7 +175,7 @@ mod tests {
         }
         for u in [-0.6, -0.2, 0.0, 0.3, 0.65] {
             let d = map.inverse(map.model.thrust(Axes::new(u, u)));
-            assert!((d.h - u).abs() < 1e-9 && (d.v - u).abs() < 1e-9, "{d:?}");
+            assert!((d.h - u).abs() < 1e-8 && (d.v - u).abs() < 1e-8, "{d:?}");
         }
         assert!(map.guarded_slope(Axes::splat(0.95)).h >= lim.j1_min);
     }

@@ -5,6 +5,7 @@
 
 use super::{ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
+use crate::levant::sgn;
 use crate::model::Model;
 use crate::observer::Estimate;
 use crate::reference::RefSample;
@@ -35,17 +36,6 @@ pub struct Smc {
     map: ThrustMap,
 }
 
-#[inline]
-fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
-}
-
 impl Smc {
     pub fn new(model: Model, limits: ActuatorLimits, cfg: SmcConfig) -> Self {
         Self {
@@ -62,7 +52,7 @@ impl Smc {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
         let s = ed + self.cfg.lambda * e;
-        let f1 = self.model.f1(est.angle, est.rate, est.rotor);
+        let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
         let c = est.angle.v.cos().max(self.map.limits.cos_pitch_min);
         let g1 = Axes::new(
             self.model.p.l_t * c / self.model.j_h(est.angle.v),

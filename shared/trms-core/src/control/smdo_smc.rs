@@ -44,11 +44,11 @@ pub struct SmdoSmcConfig {
 impl Default for SmdoSmcConfig {
     fn default() -> Self {
         Self {
-            lambda: Axes::new(1.5, 2.0),
-            k2: Axes::new(1.0, 1.0),
-            k3: Axes::new(5.0, 5.0),
-            delta1_lipschitz: Axes::new(2.0, 2.0),
-            cross_weight: 0.15,
+            lambda: Axes::new(1.75, 1.05),
+            k2: Axes::new(0.137, 0.168),
+            k3: Axes::new(5.61, 7.17),
+            delta1_lipschitz: Axes::new(0.493, 0.209),
+            cross_weight: 0.167,
             clip_delta1: true,
         }
     }
@@ -103,7 +103,7 @@ impl SmdoSmc {
         sigma: Axes<f64>,
     ) -> Axes<f64> {
         let lam = self.cfg.lambda;
-        let f1 = self.model.f1(est.angle, est.rate, est.rotor);
+        let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
         let g1 = self.guarded_g1(est.angle.v);
         let raw =
             (r.acc + lam * ed * 2.0 + lam * lam * e - f1 + est.disturbance + self.cfg.k2 * sigma)
@@ -143,6 +143,7 @@ impl SmdoSmc {
         // u = g2^-1 (-f2 + J1^-1 (...)) with g2 = 1/T, f2 = -x3/T.
         let u = est.rotor
             + tc * (delta1_dot + g1 * sigma * self.cfg.cross_weight + self.cfg.k3 * z) / j1;
+        let u = u.zip(est.rotor - self.map.limits.max_duty_below_rotor, f64::max);
         let duty = self
             .map
             .limits

@@ -1,0 +1,205 @@
+//! PNG plots of a run, in the layout of the paper's Fig. 2-4: one panel per axis, the
+//! reference dashed, the response solid. The font is bundled (no system fonts needed).
+
+use anyhow::{anyhow, Context};
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+use trms_core::sim::TrajectoryRow;
+
+static FONT: Once = Once::new();
+
+fn ensure_font() {
+    FONT.call_once(|| {
+        // The bytes are a valid TrueType font shipped by the crate; failure would be a build bug.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            epaint_default_fonts::UBUNTU_LIGHT,
+        );
+    });
+}
+
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    pub color: RGBColor,
+    pub dashed: bool,
+}
+
+pub struct Panel {
+    pub y_label: String,
+    pub series: Vec<Series>,
+}
+
+/// Keeps at most about `n` points (plots of 50,000 ticks look the same with 2,500).
+pub fn decimate<T: Copy>(rows: &[T], n: usize) -> impl Iterator<Item = T> + '_ {
+    let step = (rows.len() / n.max(1)).max(1);
+    rows.iter().step_by(step).copied()
+}
+
+pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> anyhow::Result<()> {
+    ensure_font();
+    let root = BitMapBackend::new(path, (1000, 380 * panels.len() as u32)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, ("sans-serif", 24)).map_err(e)?;
+    let areas = root.split_evenly((panels.len(), 1));
+    for (area, p) in areas.iter().zip(panels) {
+        let all = p.series.iter().flat_map(|s| s.points.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(x, y) in all {
+            if x.is_finite() && y.is_finite() {
+                x0 = x0.min(x);
+                x1 = x1.max(x);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
+            }
+        }
+        if x0 > x1 {
+            (x0, x1, y0, y1) = (0.0, 1.0, -1.0, 1.0);
+        }
+        let pad = ((y1 - y0) * 0.08).max(1e-3);
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1.max(x0 + 1e-9), (y0 - pad)..(y1 + pad))
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(p.y_label.as_str())
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(e)?;
+        for s in &p.series {
+            let style = s.color.stroke_width(2);
+            let pts = s
+                .points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite());
+            let anno = if s.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(pts, 8, 6, style))
+                    .map_err(e)?
+            } else {
+                chart.draw_series(LineSeries::new(pts, style)).map_err(e)?
+            };
+            let c = s.color;
+            anno.label(s.name.as_str()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+            });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+const REF: RGBColor = RGBColor(20, 20, 20);
+const ACT: RGBColor = RGBColor(31, 119, 180);
+const SMOOTH: RGBColor = RGBColor(150, 150, 150);
+
+/// Yaw and pitch: raw reference dashed, smoothed reference (what the controller tracks) grey,
+/// true angle solid.
+pub fn angles(path: &Path, title: &str, rows: &[TrajectoryRow]) -> anyhow::Result<()> {
+    let pts = |f: fn(&TrajectoryRow) -> f64| {
+        decimate(rows, 2500)
+            .map(|r| (r.t, f(&r)))
+            .collect::<Vec<_>>()
+    };
+    let panel = |name: &str,
+                 raw: fn(&TrajectoryRow) -> f64,
+                 smooth: fn(&TrajectoryRow) -> f64,
+                 act: fn(&TrajectoryRow) -> f64| Panel {
+        y_label: format!("{name} [rad]"),
+        series: vec![
+            Series {
+                name: "reference".into(),
+                points: pts(raw),
+                color: REF,
+                dashed: true,
+            },
+            Series {
+                name: "prefiltered reference".into(),
+                points: pts(smooth),
+                color: SMOOTH,
+                dashed: false,
+            },
+            Series {
+                name: "actual".into(),
+                points: pts(act),
+                color: ACT,
+                dashed: false,
+            },
+        ],
+    };
+    panels(
+        path,
+        title,
+        "t [s]",
+        &[
+            panel(
+                "yaw a_h",
+                |r| r.ref_raw_h,
+                |r| r.ref_h,
+                |r| {
+                    if r.a_h_true.is_finite() {
+                        r.a_h_true
+                    } else {
+                        r.a_h
+                    }
+                },
+            ),
+            panel(
+                "pitch a_v",
+                |r| r.ref_raw_v,
+                |r| r.ref_v,
+                |r| {
+                    if r.a_v_true.is_finite() {
+                        r.a_v_true
+                    } else {
+                        r.a_v
+                    }
+                },
+            ),
+        ],
+    )
+}
+
+/// Tail and main rotor inputs in duty percent, as the paper plots them.
+pub fn controls(path: &Path, title: &str, rows: &[TrajectoryRow]) -> anyhow::Result<()> {
+    let pts = |f: fn(&TrajectoryRow) -> f64| {
+        decimate(rows, 5000)
+            .map(|r| (r.t, 100.0 * f(&r)))
+            .collect::<Vec<_>>()
+    };
+    let panel = |name: &str, f: fn(&TrajectoryRow) -> f64| Panel {
+        y_label: format!("{name} [%]"),
+        series: vec![Series {
+            name: name.into(),
+            points: pts(f),
+            color: ACT,
+            dashed: false,
+        }],
+    };
+    panels(
+        path,
+        title,
+        "t [s]",
+        &[
+            panel("tail rotor U_h", |r| r.u_h),
+            panel("main rotor U_v", |r| r.u_v),
+        ],
+    )
+}

@@ -1,0 +1,50 @@
+//! The machine-readable summary of a run (`summary.json`, `--json`).
+
+use serde::Serialize;
+use trms_core::indices::Indices;
+use trms_core::Axes;
+
+#[derive(Debug, Serialize)]
+pub struct SimSummary {
+    pub scenario: String,
+    pub controller: String,
+    pub cycles: u64,
+    pub duration_s: f64,
+    pub rate_hz: f64,
+    /// Whether the sensor reported true rates (ideal measurement) instead of encoder angles only.
+    pub ideal_measurement: bool,
+    pub encoder_ppr: u32,
+    #[serde(flatten)]
+    pub indices: Indices,
+    pub diverged: bool,
+    pub wall_time_ms: f64,
+}
+
+impl SimSummary {
+    pub fn print_human(&self) {
+        println!(
+            "{} / {}: {} cycles at {} Hz{}{}",
+            self.scenario,
+            self.controller,
+            self.cycles,
+            self.rate_hz,
+            if self.ideal_measurement {
+                ", ideal measurement"
+            } else {
+                ""
+            },
+            if self.diverged { ", DIVERGED" } else { "" }
+        );
+        let i = &self.indices;
+        println!("  {:<20} {:>10} {:>12}", "", "yaw (h)", "pitch (v)");
+        let row = |name: &str, a: Axes<f64>| println!("  {name:<20} {:>10.3} {:>12.3}", a.h, a.v);
+        row("error index", i.error_index);
+        row("control index", i.control_index);
+        row("RMS error [rad]", i.rms_error);
+        row("ITAE [rad s^2]", i.itae);
+        row("max |e| settled", i.max_error_settled);
+        row("chattering [1/s]", i.chattering);
+        row("saturated [%]", i.saturation_fraction * 100.0);
+        println!("  ({:.1} ms wall)", self.wall_time_ms);
+    }
+}
