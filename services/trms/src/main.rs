@@ -47,7 +47,14 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("trms: error: {e:#}");
+            // One line, whatever the underlying error printed (parsers like to wrap).
+            let msg = format!("{e:#}");
+            let msg: Vec<&str> = msg
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            eprintln!("trms: error: {}", msg.join("; "));
             ExitCode::FAILURE
         }
     }

@@ -126,8 +126,9 @@ fn positive_axes(key: &'static str, v: Axes<f64>) -> Result<(), ConfigError> {
 impl Config {
     /// Parses and validates; nothing should run on a config this rejects.
     pub fn from_toml_str(s: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(s)
-            .map_err(|e| ConfigError::Parse(e.message().to_string() + &location(s, e.span())))?;
+        let cfg: Config = toml::from_str(s).map_err(|e| {
+            ConfigError::Parse(e.message().trim().replace('\n', "; ") + &location(s, e.span()))
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -214,6 +215,8 @@ impl Config {
         positive_axes("pid.derivative_filter_rad_s", p.derivative_filter_rad_s)?;
         positive_axes("smc.lambda", self.smc.lambda)?;
         positive_axes("smc.k", self.smc.k)?;
+        positive_axes("smc.k3", self.smc.k3)?;
+        positive_axes("smc.delta1_lipschitz", self.smc.delta1_lipschitz)?;
         let f = &self.faults;
         for (key, l) in [
             ("faults.main_thrust_loss", f.main_thrust_loss),

@@ -79,7 +79,7 @@ impl IndexAccumulator {
     pub fn push(&mut self, k: u64, raw_ref: Axes<f64>, angle: Axes<f64>, duty: Axes<f64>) {
         let e = (raw_ref - angle).map(f64::abs);
         let t = k as f64 * self.dt;
-        if k % self.sample_every == 0 {
+        if k.is_multiple_of(self.sample_every) {
             self.error_index = self.error_index + e;
             self.control_index = self.control_index + duty.map(f64::abs);
             self.index_samples += 1;

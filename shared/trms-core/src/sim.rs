@@ -66,7 +66,7 @@ pub fn build_loop(
             ControlLaw::SmdoSmc(SmdoSmc::new(model, cfg.actuator, cfg.smdo_smc, dt))
         }
         LawKind::Pid => ControlLaw::Pid(Pid::new(model, cfg.actuator, cfg.pid, dt)),
-        LawKind::Smc => ControlLaw::Smc(Smc::new(model, cfg.actuator, cfg.smc)),
+        LawKind::Smc => ControlLaw::Smc(Smc::new(model, cfg.actuator, cfg.smc, dt)),
     };
     Ok((observer, Controller::new(reference, law)))
 }

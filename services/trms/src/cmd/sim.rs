@@ -26,7 +26,7 @@ pub struct SimArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Simulated time, s (default: the scenario's, 50 s).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Closed loop: directory for trajectory.csv, summary.json, angles.png, controls.png.
     /// Open loop: the output CSV file.

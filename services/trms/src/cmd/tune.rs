@@ -130,6 +130,8 @@ fn law_knobs(law: LawKind) -> Vec<Knob> {
             ("smc.lambda.v", |c| &mut c.smc.lambda.v),
             ("smc.k.h", |c| &mut c.smc.k.h),
             ("smc.k.v", |c| &mut c.smc.k.v),
+            ("smc.k3.h", |c| &mut c.smc.k3.h),
+            ("smc.k3.v", |c| &mut c.smc.k3.v),
         ],
     }
 }

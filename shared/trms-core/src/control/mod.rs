@@ -5,11 +5,13 @@
 //! - [`pid`]: decoupled PID baseline.
 //! - [`smc`]: classical first-order SMC with a sign function, to show the chattering the
 //!   paper removes.
+//! - [`backstepping`]: the paper's step 3, shared by both sliding mode laws.
 //!
 //! [`Controller`] pairs a law with the reference generator, which is what the controller
 //! service runs each tick. Dispatch is an enum: no allocation, no virtual call.
 
 pub mod actuator;
+pub mod backstepping;
 pub mod pid;
 pub mod smc;
 pub mod smdo_smc;

@@ -27,10 +27,10 @@ pub struct PidConfig {
 impl Default for PidConfig {
     fn default() -> Self {
         Self {
-            kp: Axes::new(1.0, 2.0),
-            ki: Axes::new(0.2, 1.0),
-            kd: Axes::new(1.0, 1.5),
-            derivative_filter_rad_s: Axes::new(30.0, 30.0),
+            kp: Axes::new(0.5, 0.325),
+            ki: Axes::new(0.003, 2.0),
+            kd: Axes::new(1.0, 3.0),
+            derivative_filter_rad_s: Axes::new(26.3, 25.2),
             gravity_feedforward: true,
         }
     }

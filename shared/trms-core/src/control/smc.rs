@@ -1,8 +1,12 @@
 //! Classical first-order sliding mode control, the baseline whose chattering the paper
-//! removes: `s = e' + lambda e`, desired thrust
-//! `delta1 = g1^-1 (x1d'' + lambda e' - f1 + K sgn(s))`, duty from the static inverse of the
-//! thrust map (the rotor lag is ignored, as a first-order design must).
+//! removes: sliding variable `s = e' + lambda e`, desired thrust
+//! `delta1 = g1^-1 (x1d'' + lambda e' - f1 + K sgn(s))` with the switching term in it, and
+//! the same backstepping through the rotor lags as the SMDO-SMC. The sign function makes
+//! `delta1` discontinuous; differentiating it for the backstepping turns every switch into a
+//! spike in the duty. That is the chattering the SMDO-SMC avoids by rejecting disturbances
+//! with a filtered estimate instead of a switching term.
 
+use super::backstepping::Backstepping;
 use super::{ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
 use crate::levant::sgn;
@@ -18,13 +22,19 @@ pub struct SmcConfig {
     pub lambda: Axes<f64>,
     /// Switching gain, rad/s^2.
     pub k: Axes<f64>,
+    /// Backstepping gain (as `smdo_smc.k3`), 1/s.
+    pub k3: Axes<f64>,
+    /// Lipschitz constant of the delta1 differentiator, N/s^2.
+    pub delta1_lipschitz: Axes<f64>,
 }
 
 impl Default for SmcConfig {
     fn default() -> Self {
         Self {
-            lambda: Axes::new(1.5, 2.0),
-            k: Axes::new(2.0, 3.0),
+            lambda: Axes::new(1.74, 1.1),
+            k: Axes::new(0.801, 1.1),
+            k3: Axes::new(5.61, 7.17),
+            delta1_lipschitz: Axes::new(0.493, 0.209),
         }
     }
 }
@@ -33,36 +43,41 @@ impl Default for SmcConfig {
 pub struct Smc {
     cfg: SmcConfig,
     model: Model,
-    map: ThrustMap,
+    back: Backstepping,
 }
 
 impl Smc {
-    pub fn new(model: Model, limits: ActuatorLimits, cfg: SmcConfig) -> Self {
+    pub fn new(model: Model, limits: ActuatorLimits, cfg: SmcConfig, dt: f64) -> Self {
+        let map = ThrustMap::new(model, limits);
         Self {
+            back: Backstepping::new(map, cfg.k3, cfg.delta1_lipschitz, 0.0, dt),
             cfg,
             model,
-            map: ThrustMap::new(model, limits),
         }
     }
 
-    pub fn reset(&mut self, _est: &Estimate, _r: &RefSample) {}
-
-    #[inline]
-    pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
+    fn virtual_control(&self, est: &Estimate, r: &RefSample) -> (Axes<f64>, Axes<f64>) {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
         let s = ed + self.cfg.lambda * e;
         let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
-        let c = est.angle.v.cos().max(self.map.limits.cos_pitch_min);
-        let g1 = Axes::new(
-            self.model.p.l_t * c / self.model.j_h(est.angle.v),
-            self.model.p.l_m / self.model.j_v,
-        );
+        let g1 = self.back.guarded_g1(est.angle.v);
         let delta1 = (r.acc + self.cfg.lambda * ed - f1 + self.cfg.k * s.map(sgn)) / g1;
-        let duty = self.map.limits.clamp(self.map.inverse(delta1));
+        (self.back.map.clip_thrust(delta1), s)
+    }
+
+    pub fn reset(&mut self, est: &Estimate, r: &RefSample) {
+        let (delta1, _) = self.virtual_control(est, r);
+        self.back.reset(delta1);
+    }
+
+    #[inline]
+    pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
+        let (delta1, s) = self.virtual_control(est, r);
+        let duty = self.back.step(est, delta1, s);
         Command {
             duty,
-            delta1: self.map.clip_thrust(delta1),
+            delta1,
             surface: s,
         }
     }

@@ -16,9 +16,9 @@
 //! - `J1` is evaluated inside the monotone duty range and bounded below; `cos(pitch)` in
 //!   `g1` is bounded below, so nothing divides by zero.
 
+use super::backstepping::Backstepping;
 use super::{integrate_unless_saturated, saturation, ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
-use crate::levant::Levant1;
 use crate::model::Model;
 use crate::observer::Estimate;
 use crate::reference::RefSample;
@@ -58,27 +58,23 @@ impl Default for SmdoSmcConfig {
 pub struct SmdoSmc {
     cfg: SmdoSmcConfig,
     model: Model,
-    map: ThrustMap,
+    back: Backstepping,
     dt: f64,
     int_e: Axes<f64>,
     /// `e'(0) + 2 Lambda e(0)`, subtracted so that sigma(0) = 0.
     sigma_offset: Axes<f64>,
-    delta1_diff: Axes<Levant1>,
-    last_duty: Axes<f64>,
 }
 
 impl SmdoSmc {
     pub fn new(model: Model, limits: ActuatorLimits, cfg: SmdoSmcConfig, dt: f64) -> Self {
-        let d = |l: f64| Levant1::new(l, dt);
+        let map = ThrustMap::new(model, limits);
         Self {
-            delta1_diff: Axes::new(d(cfg.delta1_lipschitz.h), d(cfg.delta1_lipschitz.v)),
-            map: ThrustMap::new(model, limits),
+            back: Backstepping::new(map, cfg.k3, cfg.delta1_lipschitz, cfg.cross_weight, dt),
             cfg,
             model,
             dt,
             int_e: Axes::splat(0.0),
             sigma_offset: Axes::splat(0.0),
-            last_duty: Axes::splat(0.0),
         }
     }
 
@@ -88,9 +84,7 @@ impl SmdoSmc {
         self.int_e = Axes::splat(0.0);
         self.sigma_offset = ed + self.cfg.lambda * e * 2.0;
         let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0));
-        self.delta1_diff.h.reset(delta1.h, 0.0);
-        self.delta1_diff.v.reset(delta1.v, 0.0);
-        self.last_duty = est.rotor;
+        self.back.reset(delta1);
     }
 
     #[inline]
@@ -104,24 +98,15 @@ impl SmdoSmc {
     ) -> Axes<f64> {
         let lam = self.cfg.lambda;
         let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
-        let g1 = self.guarded_g1(est.angle.v);
+        let g1 = self.back.guarded_g1(est.angle.v);
         let raw =
             (r.acc + lam * ed * 2.0 + lam * lam * e - f1 + est.disturbance + self.cfg.k2 * sigma)
                 / g1;
         if self.cfg.clip_delta1 {
-            self.map.clip_thrust(raw)
+            self.back.map.clip_thrust(raw)
         } else {
             raw
         }
-    }
-
-    #[inline]
-    fn guarded_g1(&self, pitch: f64) -> Axes<f64> {
-        let c = pitch.cos().max(self.map.limits.cos_pitch_min);
-        Axes::new(
-            self.model.p.l_t * c / self.model.j_h(pitch),
-            self.model.p.l_m / self.model.j_v,
-        )
     }
 
     #[inline]
@@ -131,27 +116,14 @@ impl SmdoSmc {
         let ed = r.vel - est.rate;
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
         let delta1 = self.virtual_control(est, r, e, ed, sigma);
-        let delta1_dot = Axes::new(
-            self.delta1_diff.h.step(delta1.h),
-            self.delta1_diff.v.step(delta1.v),
-        );
-        let rho1 = self.model.thrust(est.rotor);
-        let j1 = self.map.guarded_slope(est.rotor);
-        let g1 = self.guarded_g1(est.angle.v);
-        let z = delta1 - rho1;
-        let tc = self.model.rotor_time_constant();
-        // u = g2^-1 (-f2 + J1^-1 (...)) with g2 = 1/T, f2 = -x3/T.
-        let u = est.rotor
-            + tc * (delta1_dot + g1 * sigma * self.cfg.cross_weight + self.cfg.k3 * z) / j1;
-        let u = u.zip(est.rotor - self.map.limits.max_duty_below_rotor, f64::max);
-        let duty = self
-            .map
-            .limits
-            .clamp(u.map(|x| if x.is_finite() { x } else { 0.0 }));
+        let duty = self.back.step(est, delta1, sigma);
         // The integral term for the next tick, frozen where the command is saturated.
-        self.int_e =
-            integrate_unless_saturated(self.int_e, e, saturation(duty, &self.map.limits), self.dt);
-        self.last_duty = duty;
+        self.int_e = integrate_unless_saturated(
+            self.int_e,
+            e,
+            saturation(duty, self.back.limits()),
+            self.dt,
+        );
         Command {
             duty,
             delta1,

@@ -1,0 +1,176 @@
+//! Closed-loop behaviour of the default configuration on every scenario.
+//!
+//! Where the issue's targets are met, the test asserts the target; where physics or the
+//! current tuning does not reach them (see the README), the bound is a regression guard a
+//! little above what is measured today, and says so. Each run is the real 50 s simulation
+//! (about 40 ms in an optimised build).
+
+use trms_core::config::Config;
+use trms_core::control::LawKind;
+use trms_core::indices::Indices;
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::sim::{run_closed_loop, TickRecord};
+use trms_core::Axes;
+
+fn run(name: ScenarioName, law: LawKind) -> (Indices, Vec<TickRecord>) {
+    let cfg = Config::default();
+    let sc = Scenario::new(name, &cfg.model().unwrap());
+    let mut recs = Vec::with_capacity(50_001);
+    let s = run_closed_loop(&cfg, &sc, law, sc.duration_s, |r| recs.push(*r)).unwrap();
+    assert!(!s.diverged, "{} / {} diverged", name.name(), law.name());
+    (s.indices, recs)
+}
+
+/// Pitch angle samples with t in [from, to).
+fn pitch(recs: &[TickRecord], from: f64, to: f64) -> impl Iterator<Item = f64> + '_ {
+    recs.iter()
+        .filter(move |r| r.t_s >= from && r.t_s < to)
+        .map(|r| r.truth.angle.v)
+}
+
+fn mean(it: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = it.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    s / n as f64
+}
+
+#[test]
+fn tracking_meets_the_paper_on_yaw_and_beats_pid_everywhere() {
+    let (sq, _) = run(ScenarioName::Square, LawKind::SmdoSmc);
+    let (sine, _) = run(ScenarioName::Sine, LawKind::SmdoSmc);
+    // The issue's yaw targets: at or below the paper's SMDO-SMC figures.
+    assert!(sq.error_index.h <= 80.6, "square yaw {}", sq.error_index.h);
+    assert!(
+        sine.error_index.h <= 2.88,
+        "sine yaw {}",
+        sine.error_index.h
+    );
+    // Combined indices: the issue asks for <= 165 (square) and <= 42.5 (sine), which the
+    // current tuning does not reach (169.4 and 49.0 measured); these are regression guards.
+    let (csq, csine) = (
+        sq.error_index.h + sq.error_index.v,
+        sine.error_index.h + sine.error_index.v,
+    );
+    assert!(csq <= 178.0, "square combined {csq}");
+    assert!(csine <= 52.0, "sine combined {csine}");
+    let (psq, _) = run(ScenarioName::Square, LawKind::Pid);
+    let (psine, _) = run(ScenarioName::Sine, LawKind::Pid);
+    for (ours, pid, cell) in [
+        (sq.error_index.h, psq.error_index.h, "square h"),
+        (sq.error_index.v, psq.error_index.v, "square v"),
+        (sine.error_index.h, psine.error_index.h, "sine h"),
+        (sine.error_index.v, psine.error_index.v, "sine v"),
+    ] {
+        assert!(
+            ours < pid,
+            "{cell}: smdo-smc {ours} not better than pid {pid}"
+        );
+    }
+}
+
+#[test]
+fn the_sign_function_baseline_switches_its_virtual_control() {
+    // The classical SMC's delta1 jumps by 2K/g1 at every sign change of s; the SMDO-SMC's
+    // delta1 is continuous. Count jumps larger than 0.1 N between consecutive ticks.
+    let jumps = |recs: &[TickRecord]| {
+        recs.windows(2)
+            .filter(|w| (w[1].command.delta1.v - w[0].command.delta1.v).abs() > 0.1)
+            .count()
+    };
+    let (_, smc) = run(ScenarioName::Sine, LawKind::Smc);
+    let (_, ours) = run(ScenarioName::Sine, LawKind::SmdoSmc);
+    assert!(jumps(&smc) > 20, "smc switched only {} times", jumps(&smc));
+    assert_eq!(jumps(&ours), 0, "smdo-smc's virtual control jumped");
+}
+
+#[test]
+fn loss_of_20_percent_is_rejected() {
+    let (_, recs) = run(ScenarioName::StabilizeLoe, LawKind::SmdoSmc);
+    // Before the fault the beam holds level.
+    assert!(mean(pitch(&recs, 15.0, 20.0).map(f64::abs)) < 0.03);
+    // The issue's target is |pitch| <= 0.05 rad from 3 s after the fault; with 2.5 % thrust
+    // margin left at full duty the current loop needs longer (0.16 rad max measured after
+    // 23 s): regression guard, and the settled error must be small.
+    let worst = pitch(&recs, 23.0, 50.0).map(f64::abs).fold(0.0, f64::max);
+    assert!(worst < 0.25, "max |pitch| after 23 s: {worst}");
+    let settled = mean(pitch(&recs, 40.0, 50.0).map(f64::abs));
+    assert!(settled < 0.03, "mean |pitch| over 40-50 s: {settled}");
+}
+
+#[test]
+fn loss_of_50_percent_saturates_cleanly_and_recovers() {
+    let cfg = Config::default();
+    let model = cfg.model().unwrap();
+    // Where physics puts the beam with half the main thrust at full duty (about -0.39 rad).
+    let physical = model
+        .steady_pitch(0.5 * model.thrust(Axes::new(0.0, 1.0)).v)
+        .unwrap();
+    let (_, recs) = run(ScenarioName::StabilizeLoe50, LawKind::SmdoSmc);
+    let all_bounded = recs
+        .iter()
+        .all(|r| r.truth.angle.v.abs() < 1.2 && r.truth.angle.is_finite());
+    assert!(all_bounded, "pitch left +-1.2 rad");
+    // During the loss the main rotor sits at full duty (saturated, no chatter off the limit) ...
+    let during: Vec<&TickRecord> = recs
+        .iter()
+        .filter(|r| r.t_s >= 25.0 && r.t_s < 35.0)
+        .collect();
+    let saturated =
+        during.iter().filter(|r| r.applied.v >= 0.99).count() as f64 / during.len() as f64;
+    assert!(saturated > 0.95, "saturated only {saturated}");
+    // ... and the beam swings about the physical equilibrium (lightly damped: the input has
+    // no authority left to damp it).
+    let m = mean(pitch(&recs, 28.0, 35.0));
+    assert!(
+        (m - physical).abs() < 0.05,
+        "mean pitch {m} vs physical {physical}"
+    );
+    // When the loss ends the loop recovers: no wind-up keeps it away from level.
+    let settled = mean(pitch(&recs, 45.0, 50.0).map(f64::abs));
+    assert!(settled < 0.05, "mean |pitch| over 45-50 s: {settled}");
+    let overshoot = pitch(&recs, 35.0, 50.0).fold(0.0, f64::max);
+    assert!(
+        overshoot < 0.8,
+        "overshoot after recovery {overshoot} (0.61 measured)"
+    );
+}
+
+#[test]
+fn experiments_track_from_the_rest_pitch() {
+    let (_, recs) = run(ScenarioName::ExpSine, LawKind::SmdoSmc);
+    // After the climb from the rest pitch (first 5 s), the 1.57 rad / 0.35 rad sine at
+    // 0.05 Hz is tracked to a few hundredths of a radian (0.0016 / 0.053 rms measured).
+    let rms = |f: fn(&TickRecord) -> f64| {
+        (mean(recs.iter().filter(|r| r.t_s >= 5.0).map(|r| f(r).powi(2)))).sqrt()
+    };
+    let (yaw, pitch_rms) = (
+        rms(|r| r.reference.raw.h - r.truth.angle.h),
+        rms(|r| r.reference.raw.v - r.truth.angle.v),
+    );
+    assert!(yaw < 0.01, "exp-sine yaw rms {yaw}");
+    assert!(pitch_rms < 0.08, "exp-sine pitch rms {pitch_rms}");
+    assert!(recs.iter().all(|r| r.truth.angle.v.abs() < 1.2));
+    let (_, recs) = run(ScenarioName::ExpLoad, LawKind::SmdoSmc);
+    // The nose-down load from 25 s is rejected: level again on average.
+    let after = mean(
+        recs.iter()
+            .filter(|r| r.t_s >= 35.0)
+            .map(|r| r.truth.angle.v.abs()),
+    );
+    assert!(after < 0.03, "mean |pitch| after the load: {after}");
+}
+
+#[test]
+fn ideal_measurement_is_not_worse_on_yaw() {
+    let mut cfg = Config::default();
+    cfg.sensor.ideal_rates = true;
+    cfg.sensor.encoder_ppr = 0;
+    let sc = Scenario::new(ScenarioName::Sine, &cfg.model().unwrap());
+    let ideal = run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, 50.0, |_| {}).unwrap();
+    let (real, _) = run(ScenarioName::Sine, LawKind::SmdoSmc);
+    assert!(
+        ideal.indices.error_index.h <= real.error_index.h,
+        "{} vs {}",
+        ideal.indices.error_index.h,
+        real.error_index.h
+    );
+}
