@@ -94,10 +94,10 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> anyh
         }
         chart
             .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
+            .background_style(WHITE.mix(0.6))
             .border_style(BLACK)
             .label_font(("sans-serif", 16))
-            .position(SeriesLabelPosition::UpperRight)
+            .position(SeriesLabelPosition::LowerRight)
             .draw()
             .map_err(e)?;
     }

@@ -88,10 +88,10 @@ fn loss_of_20_percent_is_rejected() {
     // Before the fault the beam holds level.
     assert!(mean(pitch(&recs, 15.0, 20.0).map(f64::abs)) < 0.03);
     // The target is |pitch| <= 0.05 rad from 3 s after the fault; with 2.5 % thrust
-    // margin left at full duty the current loop needs longer (0.16 rad max measured after
-    // 23 s): regression guard, and the settled error must be small.
-    let worst = pitch(&recs, 23.0, 50.0).map(f64::abs).fold(0.0, f64::max);
-    assert!(worst < 0.25, "max |pitch| after 23 s: {worst}");
+    // margin left at full duty the current loop takes 4.3 s (measured): regression guard at
+    // 6 s, and the settled error must be small.
+    let worst = pitch(&recs, 26.0, 50.0).map(f64::abs).fold(0.0, f64::max);
+    assert!(worst < 0.05, "max |pitch| after 26 s: {worst}");
     let settled = mean(pitch(&recs, 40.0, 50.0).map(f64::abs));
     assert!(settled < 0.03, "mean |pitch| over 40-50 s: {settled}");
 }

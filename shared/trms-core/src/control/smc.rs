@@ -31,9 +31,9 @@ pub struct SmcConfig {
 impl Default for SmcConfig {
     fn default() -> Self {
         Self {
-            lambda: Axes::new(1.74, 1.1),
-            k: Axes::new(0.801, 1.1),
-            k3: Axes::new(5.61, 7.17),
+            lambda: Axes::new(1.01, 2.18),
+            k: Axes::new(0.332, 0.687),
+            k3: Axes::new(9.82, 1.45),
             delta1_lipschitz: Axes::new(0.493, 0.209),
         }
     }
