@@ -121,52 +121,15 @@ pub fn run(a: TablesArgs) -> anyhow::Result<()> {
         "4096-count encoders, Levant rates"
     };
     println!("Table 1: error index (sum of |e| at t = 0, 0.05, ..., 50 s); this project: {measurement}, 1 kHz, one-sample delay");
-    println!(
-        "{:<7}{:<5}{:>9}{:>9}{:>9}{:>9}{:>10} | {:>9}{:>9}{:>9} | {:>8}",
-        "ref",
-        "axis",
-        "PID*",
-        "C-RGA*",
-        "M-RGA*",
-        "ASOSM*",
-        "SMDO-SMC*",
-        "smdo-smc",
-        "pid",
-        "smc",
-        "optimal"
-    );
-    for ((r, ax, p), (_, _, opt)) in PAPER_ERROR.iter().zip(OPTIMAL_ERROR.iter()) {
-        println!(
-            "{r:<7}{ax:<5}{:>9.2}{:>9.2}{:>9.2}{:>9.2}{:>10.2} | {:>9.2}{:>9.2}{:>9.2} | {opt:>8.1}",
-            p[0],
-            p[1],
-            p[2],
-            p[3],
-            p[4],
-            ours(r, ax, LawKind::SmdoSmc, |x| x.error_index),
-            ours(r, ax, LawKind::Pid, |x| x.error_index),
-            ours(r, ax, LawKind::Smc, |x| x.error_index),
-        );
-    }
+    let optimal: Vec<Option<f64>> = OPTIMAL_ERROR.iter().map(|o| Some(o.2)).collect();
+    print_table(&PAPER_ERROR, &optimal, |r, ax, law| {
+        ours(r, ax, law, |x| x.error_index)
+    });
     println!();
     println!("Table 2: control index (sum of |u| in normalised duty at the same instants)");
-    println!(
-        "{:<7}{:<5}{:>9}{:>9}{:>9}{:>9}{:>10} | {:>9}{:>9}{:>9}",
-        "ref", "axis", "PID*", "C-RGA*", "M-RGA*", "ASOSM*", "SMDO-SMC*", "smdo-smc", "pid", "smc"
-    );
-    for (r, ax, p) in PAPER_CONTROL {
-        println!(
-            "{r:<7}{ax:<5}{:>9.2}{:>9.2}{:>9.2}{:>9.2}{:>10.2} | {:>9.2}{:>9.2}{:>9.2}",
-            p[0],
-            p[1],
-            p[2],
-            p[3],
-            p[4],
-            ours(r, ax, LawKind::SmdoSmc, |x| x.control_index),
-            ours(r, ax, LawKind::Pid, |x| x.control_index),
-            ours(r, ax, LawKind::Smc, |x| x.control_index),
-        );
-    }
+    print_table(&PAPER_CONTROL, &[None; 4], |r, ax, law| {
+        ours(r, ax, law, |x| x.control_index)
+    });
     println!();
     println!("Chattering (total variation of u per second):");
     for r in ["square", "sine"] {
@@ -181,4 +144,36 @@ pub fn run(a: TablesArgs) -> anyhow::Result<()> {
     }
     println!("* the paper's figures (other rigs, other parameter sets).");
     Ok(())
+}
+
+/// One table: the paper's five columns, this project's three laws, and optionally the
+/// optimal-control bound.
+fn print_table(
+    paper: &[(&str, &str, [f64; 5]); 4],
+    optimal: &[Option<f64>],
+    ours: impl Fn(&str, &str, LawKind) -> f64,
+) {
+    let opt_head = if optimal.iter().any(Option::is_some) {
+        " |  optimal"
+    } else {
+        ""
+    };
+    println!(
+        "{:<7}{:<5}{:>9}{:>9}{:>9}{:>9}{:>10} | {:>9}{:>9}{:>9}{opt_head}",
+        "ref", "axis", "PID*", "C-RGA*", "M-RGA*", "ASOSM*", "SMDO-SMC*", "smdo-smc", "pid", "smc"
+    );
+    for ((r, ax, p), opt) in paper.iter().zip(optimal) {
+        let opt = opt.map(|o| format!(" | {o:>8.1}")).unwrap_or_default();
+        println!(
+            "{r:<7}{ax:<5}{:>9.2}{:>9.2}{:>9.2}{:>9.2}{:>10.2} | {:>9.2}{:>9.2}{:>9.2}{opt}",
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            ours(r, ax, LawKind::SmdoSmc),
+            ours(r, ax, LawKind::Pid),
+            ours(r, ax, LawKind::Smc),
+        );
+    }
 }
