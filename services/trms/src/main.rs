@@ -25,6 +25,8 @@ struct Cli {
 enum Command {
     /// Run a scenario in-process (closed loop), or replay recorded inputs open loop.
     Sim(cmd::sim::SimArgs),
+    /// Run the loop as four processes (plant, observer, controller, logger) over iceoryx2.
+    Run(cmd::run::RunArgs),
     /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
     Tables(cmd::tables::TablesArgs),
     /// Tune a controller's gains on the configured model (coordinate search).
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(a) => cmd::sim::run(a),
+        Command::Run(a) => cmd::run::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
         Command::Config => {

@@ -234,9 +234,21 @@ impl Observer {
 
     /// One tick: measurement k and the `delta1` of command k-1 (`None` before the first command).
     pub fn step(&mut self, m: &Measurement, prev_delta1: Option<Axes<f64>>) -> Estimate {
+        self.step_timed(m, prev_delta1, || 0).0
+    }
+
+    /// [`Observer::step`], also returning how long the rate differentiators took as measured
+    /// by the caller's clock `now` (ns). The core has no clock of its own; a service passes
+    /// the monotonic clock, the simulator nothing.
+    pub fn step_timed(
+        &mut self,
+        m: &Measurement,
+        prev_delta1: Option<Axes<f64>>,
+        now: impl Fn() -> u64,
+    ) -> (Estimate, u64) {
         if !self.initialized {
             self.reset(m);
-            return Estimate {
+            let e = Estimate {
                 angle: m.angle,
                 rate: if m.rate.is_finite() {
                     m.rate
@@ -248,8 +260,11 @@ impl Observer {
                 smdo_s: Axes::splat(0.0),
                 reaction: Axes::splat(0.0),
             };
+            return (e, 0);
         }
+        let t0 = now();
         let rate = self.estimate_rates(m);
+        let levant_ns = now().saturating_sub(t0);
         // The duty applied over [t_{k-1}, t_k) was reported with measurement k-1.
         self.rotor = self.rotor.zip(self.rotor_decay, |x, a| a * x)
             + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
@@ -271,14 +286,15 @@ impl Observer {
         if self.cfg.rate_model_feedforward {
             self.prev_accel = f1 + g1 * self.prev_thrust;
         }
-        Estimate {
+        let e = Estimate {
             angle: m.angle,
             rate,
             rotor: self.rotor,
             disturbance,
             smdo_s: s,
             reaction,
-        }
+        };
+        (e, levant_ns)
     }
 }
 

@@ -143,10 +143,21 @@ fn write_run_dir(dir: &Path, summary: &SimSummary, rows: &[TrajectoryRow]) -> an
     let path = dir.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(summary)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
-    let title = format!("{} / {}", summary.scenario, summary.controller);
-    plot::angles(&dir.join("angles.png"), &title, rows)?;
-    plot::controls(&dir.join("controls.png"), &title, rows)?;
-    Ok(())
+    simulate_rows_to_plots(
+        dir,
+        &format!("{} / {}", summary.scenario, summary.controller),
+        rows,
+    )
+}
+
+/// Writes `angles.png` and `controls.png` of a run directory.
+pub fn simulate_rows_to_plots(
+    dir: &Path,
+    title: &str,
+    rows: &[TrajectoryRow],
+) -> anyhow::Result<()> {
+    plot::angles(&dir.join("angles.png"), title, rows)?;
+    plot::controls(&dir.join("controls.png"), title, rows)
 }
 
 #[derive(serde::Deserialize)]

@@ -1,0 +1,130 @@
+//! trms-controller: wakes on Estimate k; reference, integral sliding surface, virtual control,
+//! Levant differentiator of delta1, backstepping; publishes Command k (applied at tick k+1).
+//!
+//! Exit codes: 0 end of run or SIGINT/SIGTERM, 2 bad configuration, 3 iceoryx2 failure,
+//! 4 no estimate for 5 s.
+
+use clap::Parser;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Duration;
+use trms_core::control::LawKind;
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::sim::build_loop;
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::samples::{CommandV1, EstimateV1, Stamp, END_OF_RUN};
+use trms_ipc::timing::{now_ns, Latency, LatencySummary};
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long)]
+    scenario: String,
+    #[arg(long, default_value = "smdo-smc")]
+    controller: String,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    service: &'static str,
+    commands: u64,
+    hop_us: LatencySummary,
+    controller_compute_us: LatencySummary,
+}
+
+const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
+
+fn main() {
+    // The ports and the node drop at the end of `run`, which removes their shared memory.
+    std::process::exit(run());
+}
+
+fn run() -> i32 {
+    let a = Args::parse();
+    let cfg = load(&a.config).unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let name: ScenarioName = a
+        .scenario
+        .parse()
+        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
+    let law: LawKind = a
+        .controller
+        .parse()
+        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
+    let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let sc = Scenario::new(name, &model);
+    let (_, mut ctl) = build_loop(&cfg.core, &sc, law).unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let node = node(&ice, "controller").unwrap_or_else(|e| fail(exit::IPC, e));
+    let inst = &cfg.stack.instance;
+    let (esub, elis) = open::<EstimateV1>(&node, inst, Topic::Estimate)
+        .and_then(|c| c.subscriber(16))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let (cpub, cnot) = open::<CommandV1>(&node, inst, Topic::Command)
+        .and_then(|c| c.publisher())
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let stop = stop_flag();
+    let _rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
+    let budget = cfg.stack.deadline_us * 1000;
+    let (mut hop, mut compute) = (Latency::new(budget), Latency::new(budget));
+    let mut commands = 0u64;
+    let mut last_input = now_ns();
+    let mut done = false;
+    let mut code = exit::OK;
+    while !done && !stopped(&stop) {
+        let _ = elis.timed_wait(|_| {}, Duration::from_millis(100));
+        let mut any = false;
+        while let Ok(Some(s)) = esub.receive() {
+            any = true;
+            let e = *s.payload();
+            let t_rx = now_ns();
+            if e.stamp.seq == END_OF_RUN {
+                send(
+                    &cpub,
+                    &cnot,
+                    CommandV1 {
+                        stamp: e.stamp,
+                        ..Default::default()
+                    },
+                );
+                done = true;
+                break;
+            }
+            hop.record(t_rx.saturating_sub(e.stamp.published_ns));
+            let t0 = now_ns();
+            let (r, c) = ctl.step(e.stamp.seq, &e.estimate());
+            let dt = now_ns().saturating_sub(t0);
+            compute.record(dt);
+            let stamp = Stamp {
+                seq: e.stamp.seq,
+                scheduled_ns: e.stamp.scheduled_ns,
+                published_ns: now_ns(),
+            };
+            send(&cpub, &cnot, CommandV1::new(stamp, &c, &r, dt));
+            commands += 1;
+        }
+        if any {
+            last_input = now_ns();
+        } else if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
+            eprintln!("error: no estimate for {UPSTREAM_TIMEOUT:?}");
+            code = exit::UPSTREAM_TIMEOUT;
+            break;
+        }
+    }
+    let s = Summary {
+        service: "controller",
+        commands,
+        hop_us: hop.summary(),
+        controller_compute_us: compute.summary(),
+    };
+    if let Err(e) = write_summary(
+        std::path::Path::new(&cfg.stack.log_dir),
+        "controller.json",
+        &s,
+    ) {
+        eprintln!("warning: {e}");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    code
+}

@@ -1,0 +1,218 @@
+//! trms-logger: subscribes to every topic, writes every tick it can assemble to
+//! `trajectory.csv` (the same columns as `trms sim`), and accounts for every sample it missed
+//! by sequence number. It never slows the loop: its subscriber buffers are large and the
+//! publishers overwrite the oldest sample when it lags (safe overflow, no back-pressure).
+//!
+//! Exit codes: 0 end of run or SIGINT/SIGTERM (files flushed), 2 bad configuration, 3
+//! iceoryx2 failure, 4 no sample for 5 s.
+
+use clap::Parser;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use trms_core::indices::{IndexAccumulator, Indices};
+use trms_core::sim::{TickRecord, TrajectoryRow};
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::ports::{node, open, Topic, SUBSCRIBER_BUFFER};
+use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, END_OF_RUN};
+use trms_ipc::timing::now_ns;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    config: PathBuf,
+}
+
+/// Gap accounting for one topic: every seq is either received or counted missing.
+#[derive(Default, Serialize)]
+struct Seqs {
+    received: u64,
+    missed: u64,
+    #[serde(skip)]
+    next: u64,
+}
+
+impl Seqs {
+    fn see(&mut self, seq: u64) {
+        if seq >= self.next {
+            self.missed += seq - self.next;
+            self.next = seq + 1;
+        }
+        self.received += 1;
+    }
+}
+
+#[derive(Serialize)]
+struct Summary {
+    service: &'static str,
+    rows: u64,
+    measurement: Seqs,
+    estimate: Seqs,
+    command: Seqs,
+    /// Ticks whose command arrived but whose measurement or estimate was lost.
+    incomplete_ticks: u64,
+    indices: Indices,
+}
+
+const RING: usize = SUBSCRIBER_BUFFER * 2;
+const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
+
+fn main() {
+    // The ports and the node drop at the end of `run`, which removes their shared memory.
+    std::process::exit(run());
+}
+
+fn run() -> i32 {
+    let a = Args::parse();
+    let cfg = load(&a.config).unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let node = node(&ice, "logger").unwrap_or_else(|e| fail(exit::IPC, e));
+    let inst = &cfg.stack.instance;
+    let (msub, _) = open::<MeasurementV1>(&node, inst, Topic::Measurement)
+        .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let (esub, _) = open::<EstimateV1>(&node, inst, Topic::Estimate)
+        .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let (csub, clis) = open::<CommandV1>(&node, inst, Topic::Command)
+        .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let stop = stop_flag();
+    let dir = Path::new(&cfg.stack.log_dir);
+    std::fs::create_dir_all(dir).unwrap_or_else(|e| {
+        fail(
+            exit::CONFIG,
+            format!("cannot create {}: {e}", dir.display()),
+        )
+    });
+    let path = dir.join("trajectory.csv");
+    let mut w = csv::Writer::from_path(&path).unwrap_or_else(|e| {
+        fail(
+            exit::CONFIG,
+            format!("cannot write {}: {e}", path.display()),
+        )
+    });
+    let dt = cfg.core.loop_.dt();
+    let every = (cfg.core.indices.sample_period_s / dt).round() as u64;
+    let mut acc = IndexAccumulator::new(
+        dt,
+        every,
+        cfg.core.indices.settle_window_s,
+        cfg.core.actuator.duty_min,
+        cfg.core.actuator.duty_max,
+    );
+    // Rings indexed by seq % RING; a slot is valid when its stamp.seq matches.
+    let mut meas = vec![MeasurementV1::default(); RING];
+    let mut est = vec![EstimateV1::default(); RING];
+    for (m, e) in meas.iter_mut().zip(est.iter_mut()) {
+        m.stamp.seq = u64::MAX - 1;
+        e.stamp.seq = u64::MAX - 1;
+    }
+    let (mut ms, mut es, mut cs) = (Seqs::default(), Seqs::default(), Seqs::default());
+    let (mut rows, mut incomplete) = (0u64, 0u64);
+    let mut ended = false;
+    let mut last_input = now_ns();
+    let mut write_failed = false;
+    let mut code = exit::OK;
+    let mut cmds = vec![CommandV1::default(); RING];
+    for c in cmds.iter_mut() {
+        c.stamp.seq = u64::MAX - 1;
+    }
+    let mut next_row = 0u64;
+    let mut max_cmd: Option<u64> = None;
+    while !stopped(&stop) {
+        let _ = clis.timed_wait(|_| {}, Duration::from_millis(50));
+        let mut any = false;
+        while let Ok(Some(s)) = msub.receive() {
+            any = true;
+            let m = *s.payload();
+            if m.stamp.seq == END_OF_RUN {
+                ended = true;
+                continue;
+            }
+            ms.see(m.stamp.seq);
+            meas[(m.stamp.seq % RING as u64) as usize] = m;
+        }
+        while let Ok(Some(s)) = esub.receive() {
+            any = true;
+            let e = *s.payload();
+            if e.stamp.seq != END_OF_RUN {
+                es.see(e.stamp.seq);
+                est[(e.stamp.seq % RING as u64) as usize] = e;
+            }
+        }
+        while let Ok(Some(s)) = csub.receive() {
+            any = true;
+            let c = *s.payload();
+            if c.stamp.seq == END_OF_RUN {
+                continue;
+            }
+            cs.see(c.stamp.seq);
+            max_cmd = Some(max_cmd.map_or(c.stamp.seq, |m: u64| m.max(c.stamp.seq)));
+            cmds[(c.stamp.seq % RING as u64) as usize] = c;
+        }
+        // Assemble rows in seq order; a tick still incomplete 64 ticks after a later command
+        // (or at the end) has lost a sample and is counted, not written.
+        while let Some(maxc) = max_cmd {
+            if next_row > maxc {
+                break;
+            }
+            let k = next_row;
+            let slot = (k % RING as u64) as usize;
+            let (m, e, c) = (&meas[slot], &est[slot], &cmds[slot]);
+            if m.stamp.seq != k || e.stamp.seq != k || c.stamp.seq != k {
+                if maxc - k > 64 || (ended && !any) {
+                    incomplete += 1;
+                    next_row += 1;
+                    continue;
+                }
+                break;
+            }
+            let rec = TickRecord {
+                k,
+                t_s: k as f64 * dt,
+                reference: c.reference(),
+                truth: m.truth(),
+                measurement: m.measurement(),
+                estimate: e.estimate(),
+                command: c.command(),
+                applied: m.measurement().applied_duty,
+            };
+            acc.push(k, rec.reference.raw, rec.truth.angle, rec.applied);
+            if !write_failed && w.serialize(TrajectoryRow::from(&rec)).is_err() {
+                // A full disk must not stop the loop: count and carry on.
+                eprintln!(
+                    "warning: cannot write {}; further rows are counted, not written",
+                    path.display()
+                );
+                write_failed = true;
+            }
+            rows += 1;
+            next_row += 1;
+        }
+        if ended && !any {
+            break;
+        }
+        if any {
+            last_input = now_ns();
+        } else if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
+            eprintln!("error: no sample for {UPSTREAM_TIMEOUT:?}");
+            code = exit::UPSTREAM_TIMEOUT;
+            break;
+        }
+    }
+    let _ = w.flush();
+    let s = Summary {
+        service: "logger",
+        rows,
+        measurement: ms,
+        estimate: es,
+        command: cs,
+        incomplete_ticks: incomplete,
+        indices: acc.finish(),
+    };
+    if let Err(e) = write_summary(dir, "logger.json", &s) {
+        eprintln!("warning: {e}");
+    }
+    code
+}

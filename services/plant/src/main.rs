@@ -1,0 +1,235 @@
+//! trms-plant: the clock master and the hardware boundary.
+//!
+//! Each tick k (at t0 + k T in realtime mode, as soon as command k-1 arrived in lockstep
+//! mode) it applies command k-1 — only if it is present, fresh (seq k-1) and valid; else it
+//! holds the last applied duty, and after `max_missed_commands` consecutive misses goes to
+//! its safe state (rotors off) — samples the plant, and publishes Measurement k. The
+//! simulated rig is the backend here; a hardware backend replaces `Plant` + `Sensor`.
+//!
+//! Exit codes: 0 run complete or stopped by SIGINT/SIGTERM (rotors commanded to zero first),
+//! 2 bad configuration, 3 iceoryx2 failure.
+
+use clap::Parser;
+use iceoryx2::prelude::PortFactory;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Duration;
+use trms_core::plant::{Plant, Sensor};
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::Axes;
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::samples::{CommandV1, MeasurementV1, Stamp, END_OF_RUN};
+use trms_ipc::stack::Mode;
+use trms_ipc::timing::{now_ns, sleep_until, Latency, LatencySummary};
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long)]
+    scenario: String,
+    /// Simulated time, s (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    service: &'static str,
+    mode: Mode,
+    ticks: u64,
+    applied: u64,
+    missing_commands: u64,
+    /// Seq of the first command that did not arrive in time (None: every command did).
+    first_missing_seq: Option<u64>,
+    stale_commands: u64,
+    invalid_commands: u64,
+    safe_state_entries: u64,
+    wake_late_us: LatencySummary,
+    e2e_us: LatencySummary,
+    rt: trms_ipc::rt::RtReport,
+}
+
+fn main() {
+    // The ports and the node drop at the end of `run`, which removes their shared memory.
+    std::process::exit(run());
+}
+
+fn run() -> i32 {
+    let a = Args::parse();
+    let cfg = load(&a.config).unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let name: ScenarioName = a
+        .scenario
+        .parse()
+        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
+    let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let sc = Scenario::new(name, &model);
+    let dt = cfg.core.loop_.dt();
+    let period_ns = (dt * 1e9).round() as u64;
+    let last = (a.duration.unwrap_or(sc.duration_s) / dt).round() as u64;
+    let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    let node = node(&ice, "plant").unwrap_or_else(|e| fail(exit::IPC, e));
+    let inst = &cfg.stack.instance;
+    let mch = open::<MeasurementV1>(&node, inst, Topic::Measurement)
+        .unwrap_or_else(|e| fail(exit::IPC, e));
+    let cch = open::<CommandV1>(&node, inst, Topic::Command).unwrap_or_else(|e| fail(exit::IPC, e));
+    let (mpub, mnot) = mch.publisher().unwrap_or_else(|e| fail(exit::IPC, e));
+    let (csub, clis) = cch.subscriber(16).unwrap_or_else(|e| fail(exit::IPC, e));
+    // Start the clock only when the loop is wired: the observer (and the logger, if
+    // configured) subscribed to measurements and the controller publishing commands.
+    let wired = || {
+        mch.pubsub.dynamic_config().number_of_subscribers() >= cfg.stack.wait_for_subscribers
+            && cch.pubsub.dynamic_config().number_of_publishers() >= 1
+    };
+    let give_up = now_ns() + 10_000_000_000;
+    while !wired() && now_ns() < give_up {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    if !wired() {
+        eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
+    }
+    let stop = stop_flag();
+    let rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
+
+    let faults = sc.faults.overlay(&cfg.core.faults);
+    let mut plant = Plant::new(
+        model,
+        &sc.x0,
+        faults,
+        dt / f64::from(cfg.core.loop_.plant_substeps),
+    );
+    let mut sensor = Sensor::new(cfg.core.sensor);
+    let mut wake = Latency::new(cfg.stack.deadline_us * 1000);
+    let mut e2e = Latency::new(cfg.stack.deadline_us * 1000);
+    let (mut applied_n, mut missing, mut stale, mut invalid, mut safe_entries) =
+        (0u64, 0u64, 0u64, 0u64, 0u64);
+    let mut applied = Axes::splat(0.0);
+    let mut consecutive_misses = 0u32;
+    let mut in_safe_state = false;
+    let lockstep = cfg.stack.mode == Mode::Lockstep;
+    let timeout = Duration::from_millis(cfg.stack.lockstep_timeout_ms);
+    let t0 = now_ns() + 50 * period_ns; // let the subscribers connect
+    let mut prev_sched = t0;
+    let mut ticks = 0;
+    // Command k-1 with its arrival time, collected while waiting for tick k.
+    let mut pending: Option<(CommandV1, u64)> = None;
+    let mut first_missing: Option<u64> = None;
+    let drain = |want: u64, pending: &mut Option<(CommandV1, u64)>, stale: &mut u64| {
+        while let Ok(Some(s)) = csub.receive() {
+            let c = *s.payload();
+            if c.stamp.seq == want {
+                *pending = Some((c, now_ns()));
+            } else if c.stamp.seq < want {
+                *stale += 1;
+            }
+        }
+    };
+    for k in 0..=last {
+        if stopped(&stop) {
+            break;
+        }
+        let mut late = 0;
+        let sched;
+        if lockstep {
+            // The next tick as soon as command k-1 is here (or the timeout passed).
+            let give_up = now_ns() + timeout.as_nanos() as u64;
+            if k > 0 {
+                drain(k - 1, &mut pending, &mut stale);
+                while pending.is_none() && now_ns() < give_up && !stopped(&stop) {
+                    let _ = clis.timed_wait(|_| {}, Duration::from_millis(5));
+                    drain(k - 1, &mut pending, &mut stale);
+                }
+            }
+            sched = now_ns();
+        } else {
+            sched = t0 + k * period_ns;
+            // Between ticks, wait on the command event so arrivals are time-stamped when they
+            // happen; then sleep to the tick on absolute time.
+            if k > 0 {
+                loop {
+                    drain(k - 1, &mut pending, &mut stale);
+                    let left = sched.saturating_sub(now_ns());
+                    if pending.is_some() || left < 200_000 {
+                        break;
+                    }
+                    let _ = clis.timed_wait(|_| {}, Duration::from_nanos(left - 150_000));
+                }
+            }
+            sleep_until(sched);
+            late = now_ns().saturating_sub(sched);
+            wake.record(late);
+            if k > 0 {
+                drain(k - 1, &mut pending, &mut stale);
+            }
+        }
+        if k > 0 {
+            match pending.take() {
+                Some((c, arrived)) => {
+                    e2e.record(arrived.saturating_sub(prev_sched));
+                    if c.is_valid() {
+                        applied = Axes::new(c.duty[0], c.duty[1]);
+                        applied_n += 1;
+                        consecutive_misses = 0;
+                        in_safe_state = false;
+                    } else {
+                        invalid += 1;
+                        consecutive_misses += 1;
+                    }
+                }
+                None => {
+                    missing += 1;
+                    first_missing.get_or_insert(k - 1);
+                    consecutive_misses += 1;
+                }
+            }
+            if consecutive_misses >= cfg.stack.max_missed_commands && !in_safe_state {
+                in_safe_state = true;
+                safe_entries += 1;
+            }
+            if in_safe_state {
+                applied = Axes::splat(0.0);
+            }
+        }
+        let truth = plant.state();
+        let m = sensor.measure(&truth, applied);
+        let stamp = Stamp {
+            seq: k,
+            scheduled_ns: sched,
+            published_ns: now_ns(),
+        };
+        send(&mpub, &mnot, MeasurementV1::new(stamp, &m, &truth, late));
+        plant.advance(applied, dt);
+        prev_sched = sched;
+        ticks += 1;
+    }
+    // End of run (or stop): rotors off, then tell everyone downstream.
+    let end = Stamp {
+        seq: END_OF_RUN,
+        scheduled_ns: now_ns(),
+        published_ns: now_ns(),
+    };
+    let truth = plant.state();
+    let m = sensor.measure(&truth, Axes::splat(0.0));
+    send(&mpub, &mnot, MeasurementV1::new(end, &m, &truth, 0));
+    let s = Summary {
+        service: "plant",
+        mode: cfg.stack.mode,
+        ticks,
+        applied: applied_n,
+        missing_commands: missing,
+        first_missing_seq: first_missing,
+        stale_commands: stale,
+        invalid_commands: invalid,
+        safe_state_entries: safe_entries,
+        wake_late_us: wake.summary(),
+        e2e_us: e2e.summary(),
+        rt,
+    };
+    if let Err(e) = write_summary(std::path::Path::new(&cfg.stack.log_dir), "plant.json", &s) {
+        eprintln!("warning: {e}");
+    }
+    // Give the others a moment to read the end marker before our ports go away.
+    std::thread::sleep(Duration::from_millis(200));
+    exit::OK
+}

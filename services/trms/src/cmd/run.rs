@@ -1,0 +1,262 @@
+//! `trms run`: the control loop as four processes over iceoryx2 shared memory.
+//!
+//! Starts the logger, controller and observer, then the plant (which waits until the loop is
+//! wired), waits for the run to end, stops whatever is left, gathers the services' summaries
+//! and writes the plots. Every run gets its own iceoryx2 prefix and instance name, so runs
+//! (and tests) can go side by side; what dead processes left in shared memory is cleaned up.
+
+use super::sim::simulate_rows_to_plots;
+use anyhow::{bail, Context};
+use clap::Args;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use trms_core::control::LawKind;
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::sim::TrajectoryRow;
+use trms_ipc::stack::{Mode, StackConfig};
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[arg(long)]
+    scenario: String,
+    #[arg(long, default_value = "smdo-smc")]
+    controller: String,
+    /// realtime (ticks at the configured rate) or lockstep (as fast as the loop goes).
+    #[arg(long)]
+    mode: Option<String>,
+    #[arg(long, allow_negative_numbers = true)]
+    duration: Option<f64>,
+    /// Stack configuration (TOML: the `trms config` sections plus `[stack]`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory (default: runs/<scenario>-<mode>-<pid>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Children killed on drop, so an error (or a failing test) never leaves processes behind.
+struct Children(Vec<(&'static str, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn service_bin(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("own executable path")?;
+    let p = exe.parent().context("executable directory")?.join(name);
+    if !p.exists() {
+        bail!("{} not found next to trms: build the workspace (cargo build --release --workspace --bins)", p.display());
+    }
+    Ok(p)
+}
+
+fn read_json(p: &Path) -> anyhow::Result<Value> {
+    let text = std::fs::read_to_string(p)
+        .with_context(|| format!("{} missing: did the service fail?", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))
+}
+
+pub fn run(a: RunArgs) -> anyhow::Result<()> {
+    let name: ScenarioName = a.scenario.parse().map_err(anyhow::Error::msg)?;
+    let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
+    let mut cfg = match &a.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read config {}", p.display()))?;
+            StackConfig::from_toml_str(&text)
+                .with_context(|| format!("bad config {}", p.display()))?
+        }
+        None => StackConfig::from_toml_str("")?,
+    };
+    if let Some(m) = &a.mode {
+        cfg.stack.mode = match m.as_str() {
+            "realtime" => Mode::Realtime,
+            "lockstep" => Mode::Lockstep,
+            _ => bail!("unknown mode `{m}` (expected realtime or lockstep)"),
+        };
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("duration must be positive and finite, got {d}");
+        }
+    }
+    let pid = std::process::id();
+    let mode = if cfg.stack.mode == Mode::Lockstep {
+        "lockstep"
+    } else {
+        "realtime"
+    };
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{mode}-{pid}", name.name())));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let out = out.canonicalize()?;
+    cfg.stack.instance = format!("run{pid}");
+    cfg.stack.iceoryx_prefix = format!("trms{pid}_");
+    cfg.stack.log_dir = out.to_string_lossy().into_owned();
+    cfg.validate()?;
+    let cfg_path = out.join("stack.toml");
+    std::fs::write(&cfg_path, cfg.to_toml_string())?;
+    let c = cfg_path.to_string_lossy().into_owned();
+    let sc = Scenario::new(name, &cfg.core.model()?);
+    let duration = a.duration.unwrap_or(sc.duration_s);
+    let dur = format!("{duration}");
+
+    let spawn = |bin: &str, extra: &[&str]| -> anyhow::Result<Child> {
+        Command::new(service_bin(bin)?)
+            .args(["--config", &c])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()
+            .with_context(|| format!("cannot start {bin}"))
+    };
+    let mut kids = Children(Vec::new());
+    kids.0.push(("logger", spawn("trms-logger", &[])?));
+    kids.0.push((
+        "controller",
+        spawn(
+            "trms-controller",
+            &["--scenario", name.name(), "--controller", law.name()],
+        )?,
+    ));
+    kids.0.push(("observer", spawn("trms-observer", &[])?));
+    kids.0.push((
+        "plant",
+        spawn(
+            "trms-plant",
+            &["--scenario", name.name(), "--duration", &dur],
+        )?,
+    ));
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_message(format!(
+        "{} / {} ({mode}, {duration} s simulated)",
+        name.name(),
+        law.name()
+    ));
+    let start = Instant::now();
+    let limit = Duration::from_secs_f64(
+        duration
+            * if cfg.stack.mode == Mode::Lockstep {
+                1.0
+            } else {
+                2.0
+            }
+            + 30.0,
+    );
+    // Wait for every service to finish on its own (the plant ends the run).
+    let mut codes = Vec::new();
+    for (svc, child) in &mut kids.0 {
+        loop {
+            if let Some(st) = child.try_wait()? {
+                codes.push((*svc, st.code()));
+                break;
+            }
+            if start.elapsed() > limit {
+                bail!("{svc} did not finish within {limit:?}; all services stopped");
+            }
+            bar.tick();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    bar.finish_and_clear();
+    kids.0.clear();
+    if let Ok(ice) = cfg.iceoryx() {
+        let _ = trms_ipc::ports::cleanup(&ice, Duration::from_millis(500));
+        trms_ipc::ports::remove_run_leftovers(&ice);
+    }
+    for (svc, code) in &codes {
+        if *code != Some(0) {
+            bail!("{svc} exited with {code:?}; see {}", out.display());
+        }
+    }
+    let plant = read_json(&out.join("plant.json"))?;
+    let obs = read_json(&out.join("observer.json"))?;
+    let ctl = read_json(&out.join("controller.json"))?;
+    let log = read_json(&out.join("logger.json"))?;
+    let lat = |v: &Value| json!({"p50": v["p50"], "p99": v["p99"], "p999": v["p999"], "max": v["max"], "count": v["count"], "deadline_misses": v["deadline_misses"]});
+    let summary = json!({
+        "scenario": name.name(),
+        "controller": law.name(),
+        "mode": mode,
+        "cycles": plant["ticks"],
+        "deadline_misses": plant["e2e_us"]["deadline_misses"],
+        "error_index": log["indices"]["error_index"],
+        "control_index": log["indices"]["control_index"],
+        "chattering": log["indices"]["chattering"],
+        "latency_us": {
+            "e2e": lat(&plant["e2e_us"]),
+            "wake": lat(&plant["wake_late_us"]),
+            "observer_compute": lat(&obs["observer_compute_us"]),
+            "levant_compute": lat(&obs["levant_compute_us"]),
+            "controller_compute": lat(&ctl["controller_compute_us"]),
+            "hop_plant_observer": lat(&obs["hop_us"]),
+            "hop_observer_controller": lat(&ctl["hop_us"]),
+        },
+        "plant": {"missing_commands": plant["missing_commands"], "first_missing_seq": plant["first_missing_seq"], "stale_commands": plant["stale_commands"],
+                  "invalid_commands": plant["invalid_commands"], "safe_state_entries": plant["safe_state_entries"]},
+        "logger": {"received": log["rows"], "missed": log["incomplete_ticks"],
+                   "measurement": log["measurement"], "estimate": log["estimate"], "command": log["command"]},
+        "wall_s": start.elapsed().as_secs_f64(),
+        "run_dir": out,
+    });
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+    let rows: Vec<TrajectoryRow> = csv::Reader::from_path(out.join("trajectory.csv"))?
+        .deserialize()
+        .collect::<Result<_, _>>()?;
+    simulate_rows_to_plots(
+        &out,
+        &format!("{} / {} ({mode})", name.name(), law.name()),
+        &rows,
+    )?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        let l = &summary["latency_us"];
+        println!(
+            "{} / {} ({mode}): {} cycles in {:.1} s wall",
+            name.name(),
+            law.name(),
+            summary["cycles"],
+            start.elapsed().as_secs_f64()
+        );
+        println!(
+            "  error index h {:.2} v {:.2}",
+            summary["error_index"]["h"].as_f64().unwrap_or(f64::NAN),
+            summary["error_index"]["v"].as_f64().unwrap_or(f64::NAN)
+        );
+        for k in [
+            "e2e",
+            "wake",
+            "observer_compute",
+            "levant_compute",
+            "controller_compute",
+        ] {
+            println!(
+                "  {k:<20} p50 {:>8.1} us  p99 {:>8.1} us  max {:>9.1} us",
+                l[k]["p50"].as_f64().unwrap_or(0.0),
+                l[k]["p99"].as_f64().unwrap_or(0.0),
+                l[k]["max"].as_f64().unwrap_or(0.0)
+            );
+        }
+        println!(
+            "  deadline misses {}, logger missed {}",
+            summary["deadline_misses"], summary["logger"]["missed"]
+        );
+        println!("  wrote {}", out.display());
+    }
+    Ok(())
+}

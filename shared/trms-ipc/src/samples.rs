@@ -1,0 +1,189 @@
+//! Samples exchanged through shared memory. Each carries the tick's sequence number, the
+//! tick's scheduled time and its own publish time (both on the monotonic clock, ns), and a
+//! version in its iceoryx2 type name, so that services built from different versions refuse
+//! to connect instead of misreading each other's bytes.
+
+use iceoryx2::prelude::ZeroCopySend;
+use trms_core::control::Command;
+use trms_core::model::RateState;
+use trms_core::observer::Estimate;
+use trms_core::plant::Measurement;
+use trms_core::reference::RefSample;
+use trms_core::Axes;
+
+/// `seq` value of the plant's last sample: downstream services stop when they see it.
+pub const END_OF_RUN: u64 = u64::MAX;
+
+/// Timing header common to all samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Stamp {
+    /// Tick index k.
+    pub seq: u64,
+    /// Scheduled time of tick k: t0 + k T, monotonic ns.
+    pub scheduled_ns: u64,
+    /// When this sample was published, monotonic ns.
+    pub published_ns: u64,
+}
+
+fn a(x: Axes<f64>) -> [f64; 2] {
+    [x.h, x.v]
+}
+fn x(a: [f64; 2]) -> Axes<f64> {
+    Axes::new(a[0], a[1])
+}
+
+/// What the plant reports at tick k.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("trms::MeasurementV1")]
+pub struct MeasurementV1 {
+    pub stamp: Stamp,
+    /// Measured angles, rad (yaw, pitch).
+    pub angle: [f64; 2],
+    /// Measured rates, rad/s; NaN unless the sensor measures them.
+    pub rate: [f64; 2],
+    /// Duty the plant applies over [t_k, t_k+1).
+    pub applied_duty: [f64; 2],
+    /// True angle, rate and rotor state (simulated plant only; NaN from hardware).
+    pub truth_angle: [f64; 2],
+    pub truth_rate: [f64; 2],
+    pub truth_rotor: [f64; 2],
+    /// The plant's wake-up lateness for this tick, ns (0 in lockstep mode).
+    pub wake_late_ns: u64,
+}
+
+impl MeasurementV1 {
+    pub fn new(stamp: Stamp, m: &Measurement, truth: &RateState, wake_late_ns: u64) -> Self {
+        Self {
+            stamp,
+            angle: a(m.angle),
+            rate: a(m.rate),
+            applied_duty: a(m.applied_duty),
+            truth_angle: a(truth.angle),
+            truth_rate: a(truth.rate),
+            truth_rotor: a(truth.rotor),
+            wake_late_ns,
+        }
+    }
+    pub fn measurement(&self) -> Measurement {
+        Measurement {
+            angle: x(self.angle),
+            rate: x(self.rate),
+            applied_duty: x(self.applied_duty),
+        }
+    }
+    pub fn truth(&self) -> RateState {
+        RateState {
+            angle: x(self.truth_angle),
+            rate: x(self.truth_rate),
+            rotor: x(self.truth_rotor),
+        }
+    }
+}
+
+/// What the observer concludes from measurement k.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("trms::EstimateV1")]
+pub struct EstimateV1 {
+    pub stamp: Stamp,
+    pub angle: [f64; 2],
+    pub rate: [f64; 2],
+    pub rotor: [f64; 2],
+    pub disturbance: [f64; 2],
+    pub smdo_s: [f64; 2],
+    pub reaction: [f64; 2],
+    /// Compute time of the whole observer step and of its Levant differentiators, ns.
+    pub observer_compute_ns: u64,
+    pub levant_compute_ns: u64,
+}
+
+impl EstimateV1 {
+    pub fn new(
+        stamp: Stamp,
+        e: &Estimate,
+        observer_compute_ns: u64,
+        levant_compute_ns: u64,
+    ) -> Self {
+        Self {
+            stamp,
+            angle: a(e.angle),
+            rate: a(e.rate),
+            rotor: a(e.rotor),
+            disturbance: a(e.disturbance),
+            smdo_s: a(e.smdo_s),
+            reaction: a(e.reaction),
+            observer_compute_ns,
+            levant_compute_ns,
+        }
+    }
+    pub fn estimate(&self) -> Estimate {
+        Estimate {
+            angle: x(self.angle),
+            rate: x(self.rate),
+            rotor: x(self.rotor),
+            disturbance: x(self.disturbance),
+            smdo_s: x(self.smdo_s),
+            reaction: x(self.reaction),
+        }
+    }
+}
+
+/// The controller's command k (applied at tick k+1).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("trms::CommandV1")]
+pub struct CommandV1 {
+    pub stamp: Stamp,
+    pub duty: [f64; 2],
+    pub delta1: [f64; 2],
+    pub surface: [f64; 2],
+    pub ref_raw: [f64; 2],
+    pub ref_pos: [f64; 2],
+    pub ref_vel: [f64; 2],
+    pub ref_acc: [f64; 2],
+    pub controller_compute_ns: u64,
+}
+
+impl CommandV1 {
+    pub fn new(stamp: Stamp, c: &Command, r: &RefSample, controller_compute_ns: u64) -> Self {
+        Self {
+            stamp,
+            duty: a(c.duty),
+            delta1: a(c.delta1),
+            surface: a(c.surface),
+            ref_raw: a(r.raw),
+            ref_pos: a(r.pos),
+            ref_vel: a(r.vel),
+            ref_acc: a(r.acc),
+            controller_compute_ns,
+        }
+    }
+    pub fn command(&self) -> Command {
+        Command {
+            duty: x(self.duty),
+            delta1: x(self.delta1),
+            surface: x(self.surface),
+        }
+    }
+    pub fn reference(&self) -> RefSample {
+        RefSample {
+            raw: x(self.ref_raw),
+            pos: x(self.ref_pos),
+            vel: x(self.ref_vel),
+            acc: x(self.ref_acc),
+        }
+    }
+    /// A command is applicable only when it is finite and inside the duty range.
+    pub fn is_valid(&self) -> bool {
+        self.duty.iter().all(|d| d.is_finite() && d.abs() <= 1.0)
+    }
+}
+
+/// Compile-time guarantees that the samples stay plain fixed-size data.
+const _: () = {
+    assert!(std::mem::size_of::<MeasurementV1>() < 512);
+    assert!(std::mem::size_of::<EstimateV1>() < 512);
+    assert!(std::mem::size_of::<CommandV1>() < 512);
+};

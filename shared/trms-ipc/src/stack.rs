@@ -1,0 +1,153 @@
+//! The stack's configuration: one TOML file holding the core's run configuration (plant,
+//! observer, controller, ... sections, see `trms config`) and a `[stack]` section for the
+//! processes. Validated before anything starts.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+use trms_core::config::{Config, ConfigError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Ticks at the configured rate on absolute time.
+    #[default]
+    Realtime,
+    /// The next tick as soon as this tick's command has arrived (fast tests, throughput).
+    Lockstep,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StackSection {
+    /// Instance name: prefixes every service name, so stacks can run side by side.
+    pub instance: String,
+    /// iceoryx2 file prefix (isolation between runs and deployments).
+    pub iceoryx_prefix: String,
+    /// iceoryx2 root path (empty: iceoryx2's default).
+    pub iceoryx_root: String,
+    pub mode: Mode,
+    /// Lockstep: how long the plant waits for a command before counting it missing, ms.
+    pub lockstep_timeout_ms: u64,
+    /// Consecutive ticks without a valid command before the plant enters its safe state.
+    pub max_missed_commands: u32,
+    /// Deadline of the whole loop (command arrival after the tick's scheduled time), us.
+    pub deadline_us: u64,
+    /// Real-time priority of the loop thread (1-99); 0 keeps SCHED_OTHER.
+    pub rt_priority: u8,
+    /// CPU to pin the loop thread to (-1: no pinning).
+    pub cpu: i32,
+    /// Directory of the run's logs.
+    pub log_dir: String,
+    /// The plant starts ticking once this many subscribers read measurements (observer and
+    /// logger: 2), or after 10 s with a warning.
+    pub wait_for_subscribers: usize,
+}
+
+impl Default for StackSection {
+    fn default() -> Self {
+        Self {
+            instance: "trms".into(),
+            iceoryx_prefix: "trms_".into(),
+            iceoryx_root: String::new(),
+            mode: Mode::Realtime,
+            lockstep_timeout_ms: 1000,
+            max_missed_commands: 3,
+            deadline_us: 1000,
+            rt_priority: 0,
+            cpu: -1,
+            log_dir: "runs/stack".into(),
+            wait_for_subscribers: 2,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct StackConfig {
+    pub stack: StackSection,
+    pub core: Config,
+}
+
+#[derive(Debug, Error)]
+pub enum StackConfigError {
+    #[error("{0}")]
+    Parse(String),
+    #[error(transparent)]
+    Core(#[from] ConfigError),
+    #[error("stack.{0}")]
+    Invalid(String),
+}
+
+impl StackConfig {
+    pub fn from_toml_str(s: &str) -> Result<Self, StackConfigError> {
+        let mut table: toml::Table = toml::from_str(s)
+            .map_err(|e| StackConfigError::Parse(e.message().trim().replace('\n', "; ")))?;
+        let stack = match table.remove("stack") {
+            Some(v) => StackSection::deserialize(v)
+                .map_err(|e| StackConfigError::Parse(format!("[stack]: {}", e.message())))?,
+            None => StackSection::default(),
+        };
+        let core = Config::from_toml_str(
+            &toml::to_string(&table).map_err(|e| StackConfigError::Parse(e.to_string()))?,
+        )?;
+        let c = StackConfig { stack, core };
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn to_toml_string(&self) -> String {
+        let mut t: toml::Table =
+            toml::from_str(&self.core.to_toml_string()).expect("core config serialises");
+        t.insert(
+            "stack".into(),
+            toml::Value::try_from(&self.stack).expect("stack serialises"),
+        );
+        toml::to_string(&t).expect("serialises")
+    }
+
+    pub fn validate(&self) -> Result<(), StackConfigError> {
+        let s = &self.stack;
+        let ok_name = |x: &str| {
+            !x.is_empty()
+                && x.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        };
+        if !ok_name(&s.instance) {
+            return Err(StackConfigError::Invalid(format!(
+                "instance: `{}` must be non-empty [A-Za-z0-9_-]",
+                s.instance
+            )));
+        }
+        if !ok_name(&s.iceoryx_prefix) {
+            return Err(StackConfigError::Invalid(format!(
+                "iceoryx_prefix: `{}` must be non-empty [A-Za-z0-9_-]",
+                s.iceoryx_prefix
+            )));
+        }
+        if s.lockstep_timeout_ms == 0 || s.deadline_us == 0 || s.max_missed_commands == 0 {
+            return Err(StackConfigError::Invalid(
+                "lockstep_timeout_ms, deadline_us and max_missed_commands must be positive".into(),
+            ));
+        }
+        if s.rt_priority > 99 {
+            return Err(StackConfigError::Invalid(format!(
+                "rt_priority: {} is above 99",
+                s.rt_priority
+            )));
+        }
+        Ok(())
+    }
+
+    /// The iceoryx2 configuration of this stack: its own prefix (and root path).
+    pub fn iceoryx(&self) -> Result<iceoryx2::config::Config, StackConfigError> {
+        use iceoryx2::prelude::{FileName, Path, SemanticString};
+        let mut c = iceoryx2::config::Config::default();
+        c.global.prefix = FileName::new(self.stack.iceoryx_prefix.as_bytes())
+            .map_err(|e| StackConfigError::Invalid(format!("iceoryx_prefix: {e:?}")))?;
+        if !self.stack.iceoryx_root.is_empty() {
+            let p = Path::new(self.stack.iceoryx_root.as_bytes())
+                .map_err(|e| StackConfigError::Invalid(format!("iceoryx_root: {e:?}")))?;
+            c.global.set_root_path(&p);
+        }
+        Ok(c)
+    }
+}

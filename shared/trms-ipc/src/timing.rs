@@ -1,0 +1,85 @@
+//! Time against the schedule (never against the previous sample, which hides coordinated
+//! omission), and the latency histograms every service keeps.
+
+use hdrhistogram::Histogram;
+use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
+use serde::Serialize;
+
+/// Monotonic clock, ns.
+#[inline]
+pub fn now_ns() -> u64 {
+    let t = clock_gettime(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC");
+    t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64
+}
+
+/// Sleeps until the absolute monotonic time `t_ns` (no drift from relative sleeps).
+#[inline]
+pub fn sleep_until(t_ns: u64) {
+    let ts =
+        nix::sys::time::TimeSpec::new((t_ns / 1_000_000_000) as i64, (t_ns % 1_000_000_000) as i64);
+    // Restart after a signal: the deadline is absolute, so no time is lost.
+    while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &ts,
+    ) {}
+}
+
+/// A pre-allocated latency histogram (1 ns .. 10 s, 3 significant digits) that counts values
+/// outside its range instead of clamping them.
+pub struct Latency {
+    pub h: Histogram<u64>,
+    pub out_of_range: u64,
+    pub deadline_ns: u64,
+    pub deadline_misses: u64,
+}
+
+impl Latency {
+    pub fn new(deadline_ns: u64) -> Self {
+        Self {
+            h: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("histogram bounds"),
+            out_of_range: 0,
+            deadline_ns,
+            deadline_misses: 0,
+        }
+    }
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        if ns > self.deadline_ns {
+            self.deadline_misses += 1;
+        }
+        if self.h.record(ns.max(1)).is_err() {
+            self.out_of_range += 1;
+        }
+    }
+    pub fn summary(&self) -> LatencySummary {
+        let q = |p: f64| self.h.value_at_quantile(p) as f64 / 1e3;
+        LatencySummary {
+            count: self.h.len(),
+            p50: q(0.5),
+            p90: q(0.9),
+            p99: q(0.99),
+            p999: q(0.999),
+            p9999: q(0.9999),
+            max: self.h.max() as f64 / 1e3,
+            out_of_range: self.out_of_range,
+            deadline_us: self.deadline_ns as f64 / 1e3,
+            deadline_misses: self.deadline_misses,
+        }
+    }
+}
+
+/// Percentiles in microseconds.
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize, Default)]
+pub struct LatencySummary {
+    pub count: u64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub p9999: f64,
+    pub max: f64,
+    pub out_of_range: u64,
+    pub deadline_us: f64,
+    pub deadline_misses: u64,
+}

@@ -1,0 +1,167 @@
+//! The four-process stack over iceoryx2, end to end: the shared-memory loop must reproduce the
+//! in-process simulation bit for bit, and leave nothing behind in shared memory.
+
+use trms_system_tests::{trms, Scratch};
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn shm_entries(prefix: &str) -> Vec<String> {
+    let mut v = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2/nodes",
+    ] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            v.extend(
+                rd.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(prefix)),
+            );
+        }
+    }
+    v
+}
+
+/// Runs `trms run` and the same scenario with `trms sim`; returns (run summary, run csv, sim csv).
+fn run_and_sim(
+    dir: &Scratch,
+    mode: &str,
+    scenario: &str,
+    seconds: &str,
+) -> (serde_json::Value, Vec<String>, Vec<String>) {
+    let run_dir = dir.path("run");
+    let o = trms(&[
+        "run",
+        "--scenario",
+        scenario,
+        "--mode",
+        mode,
+        "--duration",
+        seconds,
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "trms run failed: {}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
+    let sim_dir = dir.path("sim");
+    let o = trms(&[
+        "sim",
+        "--scenario",
+        scenario,
+        "--duration",
+        seconds,
+        "--out",
+        sim_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines = |p: std::path::PathBuf| {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(String::from)
+            .collect::<Vec<_>>()
+    };
+    (
+        summary,
+        lines(run_dir.join("trajectory.csv")),
+        lines(sim_dir.join("trajectory.csv")),
+    )
+}
+
+#[test]
+fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
+    let dir = Scratch::new("lockstep");
+    let (s, run, sim) = run_and_sim(&dir, "lockstep", "square", "3");
+    assert_eq!(s["cycles"], 3001);
+    assert_eq!(s["plant"]["missing_commands"], 0, "{s}");
+    assert_eq!(s["logger"]["missed"], 0);
+    assert_eq!(run.len(), sim.len());
+    for (i, (a, b)) in run.iter().zip(&sim).enumerate() {
+        assert_eq!(a, b, "line {} differs", i + 1);
+    }
+    // Latency figures are present and plausible (not asserted against a maximum: noisy VM).
+    for k in [
+        "e2e",
+        "observer_compute",
+        "levant_compute",
+        "controller_compute",
+    ] {
+        assert!(
+            s["latency_us"][k]["count"].as_u64().unwrap() > 2900,
+            "{k}: {s}"
+        );
+    }
+}
+
+#[test]
+fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
+    let dir = Scratch::new("realtime");
+    let (s, run, sim) = run_and_sim(&dir, "realtime", "sine", "3");
+    assert_eq!(s["cycles"], 3001);
+    assert_eq!(run.len(), sim.len(), "the logger wrote every tick");
+    // With no command missed, the run is the simulation to the last bit; a missed command
+    // (the VM stalls for milliseconds at times) changes what the plant applies from then on.
+    let first_missing = s["plant"]["first_missing_seq"].as_u64();
+    let identical_until = first_missing.map_or(run.len(), |k| (k as usize + 2).min(run.len()));
+    for i in 0..identical_until {
+        assert_eq!(
+            run[i],
+            sim[i],
+            "line {} differs (first missed command: {first_missing:?})",
+            i + 1
+        );
+    }
+    assert!(s["latency_us"]["wake"]["count"].as_u64().unwrap() >= 3000);
+}
+
+#[test]
+fn a_run_leaves_nothing_in_shared_memory() {
+    let dir = Scratch::new("cleanup");
+    let out = dir.path("run");
+    let o = trms(&[
+        "run",
+        "--scenario",
+        "exp-load",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(out.join("stack.toml")).unwrap();
+    let prefix = cfg
+        .lines()
+        .find_map(|l| l.strip_prefix("iceoryx_prefix = "))
+        .unwrap()
+        .trim_matches('"')
+        .to_string();
+    assert!(prefix.starts_with("trms"), "{prefix}");
+    assert_eq!(shm_entries(&prefix), Vec::<String>::new());
+}
+
+#[test]
+fn run_rejects_bad_input_before_starting() {
+    let dir = Scratch::new("runbad");
+    let bad = dir.path("bad.toml");
+    std::fs::write(&bad, "[stack]\nmode = \"warp\"\n").unwrap();
+    let o = trms(&[
+        "run",
+        "--scenario",
+        "square",
+        "--config",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("warp"), "{err}");
+    let o = trms(&["run", "--scenario", "nope"]);
+    assert!(!o.status.success() && stderr(&o).contains("unknown scenario"));
+}
