@@ -84,6 +84,29 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
     for (i, (a, b)) in run.iter().zip(&sim).enumerate() {
         assert_eq!(a, b, "line {} differs", i + 1);
     }
+    // The binary sample log holds every sample of every topic, readable with `trms log`.
+    let log = trms(&[
+        "log",
+        dir.path("run").join("samples.bin").to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(log.status.success(), "{}", stderr(&log));
+    let rep: serde_json::Value = serde_json::from_slice(&log.stdout).unwrap();
+    for t in ["measurement", "estimate", "command"] {
+        assert_eq!(rep[t]["missing"], 0, "{rep}");
+        assert_eq!(rep[t]["last_seq"], 3000, "{rep}");
+    }
+    assert_eq!(rep["corrupt"], 0);
+    for f in [
+        "e2e.hgrm",
+        "observer-compute.hgrm",
+        "levant-compute.hgrm",
+        "controller-compute.hgrm",
+        "latency.png",
+        "angles.png",
+    ] {
+        assert!(dir.path("run").join(f).exists(), "{f} missing");
+    }
     // Latency figures are present and plausible (not asserted against a maximum: noisy VM).
     for k in [
         "e2e",

@@ -11,7 +11,7 @@ use std::time::Duration;
 use trms_core::control::LawKind;
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::sim::build_loop;
-use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
 use trms_ipc::ports::{node, open, send, Topic};
 use trms_ipc::samples::{CommandV1, EstimateV1, Stamp, END_OF_RUN};
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
@@ -118,13 +118,15 @@ fn run() -> i32 {
         hop_us: hop.summary(),
         controller_compute_us: compute.summary(),
     };
-    if let Err(e) = write_summary(
-        std::path::Path::new(&cfg.stack.log_dir),
+    write_report(
+        &cfg.stack.log_dir,
         "controller.json",
         &s,
-    ) {
-        eprintln!("warning: {e}");
-    }
+        &[
+            (&compute, "controller-compute.hgrm"),
+            (&hop, "hop-observer-controller.hgrm"),
+        ],
+    );
     std::thread::sleep(Duration::from_millis(100));
     code
 }

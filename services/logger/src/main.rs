@@ -8,10 +8,12 @@
 
 use clap::Parser;
 use serde::Serialize;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use trms_core::indices::{IndexAccumulator, Indices};
 use trms_core::sim::{TickRecord, TrajectoryRow};
+use trms_ipc::binlog::{bytes_of, write_frame, Kind};
 use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
 use trms_ipc::ports::{node, open, Topic, SUBSCRIBER_BUFFER};
 use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, END_OF_RUN};
@@ -51,6 +53,8 @@ struct Summary {
     command: Seqs,
     /// Ticks whose command arrived but whose measurement or estimate was lost.
     incomplete_ticks: u64,
+    /// Raw samples not written to samples.bin because writing failed (full disk, ...).
+    binlog_unwritten: u64,
     indices: Indices,
 }
 
@@ -92,6 +96,28 @@ fn run() -> i32 {
             format!("cannot write {}: {e}", path.display()),
         )
     });
+    let bin_path = dir.join("samples.bin");
+    let mut bin = std::io::BufWriter::with_capacity(
+        1 << 16,
+        std::fs::File::create(&bin_path).unwrap_or_else(|e| {
+            fail(
+                exit::CONFIG,
+                format!("cannot write {}: {e}", bin_path.display()),
+            )
+        }),
+    );
+    let mut bin_errors = 0u64;
+    let mut frame = |bin: &mut std::io::BufWriter<std::fs::File>, kind: Kind, b: &[u8]| {
+        if bin_errors == 0 && write_frame(bin, kind, b).is_err() {
+            eprintln!(
+                "warning: cannot write {}; raw samples are no longer logged",
+                bin_path.display()
+            );
+            bin_errors += 1;
+        } else if bin_errors > 0 {
+            bin_errors += 1;
+        }
+    };
     let dt = cfg.core.loop_.dt();
     let every = (cfg.core.indices.sample_period_s / dt).round() as u64;
     let mut acc = IndexAccumulator::new(
@@ -131,6 +157,7 @@ fn run() -> i32 {
                 continue;
             }
             ms.see(m.stamp.seq);
+            frame(&mut bin, Kind::Measurement, bytes_of(&m));
             meas[(m.stamp.seq % RING as u64) as usize] = m;
         }
         while let Ok(Some(s)) = esub.receive() {
@@ -138,6 +165,7 @@ fn run() -> i32 {
             let e = *s.payload();
             if e.stamp.seq != END_OF_RUN {
                 es.see(e.stamp.seq);
+                frame(&mut bin, Kind::Estimate, bytes_of(&e));
                 est[(e.stamp.seq % RING as u64) as usize] = e;
             }
         }
@@ -148,6 +176,7 @@ fn run() -> i32 {
                 continue;
             }
             cs.see(c.stamp.seq);
+            frame(&mut bin, Kind::Command, bytes_of(&c));
             max_cmd = Some(max_cmd.map_or(c.stamp.seq, |m: u64| m.max(c.stamp.seq)));
             cmds[(c.stamp.seq % RING as u64) as usize] = c;
         }
@@ -202,6 +231,7 @@ fn run() -> i32 {
         }
     }
     let _ = w.flush();
+    let _ = bin.flush();
     let s = Summary {
         service: "logger",
         rows,
@@ -209,6 +239,7 @@ fn run() -> i32 {
         estimate: es,
         command: cs,
         incomplete_ticks: incomplete,
+        binlog_unwritten: bin_errors,
         indices: acc.finish(),
     };
     if let Err(e) = write_summary(dir, "logger.json", &s) {

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 use trms_core::observer::Observer;
 use trms_core::Axes;
-use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
 use trms_ipc::ports::{node, open, send, Topic};
 use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, Stamp, END_OF_RUN};
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
@@ -131,13 +131,16 @@ fn run() -> i32 {
         observer_compute_us: compute.summary(),
         levant_compute_us: levant.summary(),
     };
-    if let Err(e) = write_summary(
-        std::path::Path::new(&cfg.stack.log_dir),
+    write_report(
+        &cfg.stack.log_dir,
         "observer.json",
         &s,
-    ) {
-        eprintln!("warning: {e}");
-    }
+        &[
+            (&compute, "observer-compute.hgrm"),
+            (&levant, "levant-compute.hgrm"),
+            (&hop, "hop-plant-observer.hgrm"),
+        ],
+    );
     std::thread::sleep(Duration::from_millis(100));
     code
 }

@@ -17,7 +17,7 @@ use std::time::Duration;
 use trms_core::plant::{Plant, Sensor};
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::Axes;
-use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
+use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
 use trms_ipc::ports::{node, open, send, Topic};
 use trms_ipc::samples::{CommandV1, MeasurementV1, Stamp, END_OF_RUN};
 use trms_ipc::stack::Mode;
@@ -39,6 +39,8 @@ struct Summary {
     service: &'static str,
     mode: Mode,
     ticks: u64,
+    /// Duration of the tick loop, s (throughput = ticks / loop_s).
+    loop_s: f64,
     applied: u64,
     missing_commands: u64,
     /// Seq of the first command that did not arrive in time (None: every command did).
@@ -112,6 +114,7 @@ fn run() -> i32 {
     let t0 = now_ns() + 50 * period_ns; // let the subscribers connect
     let mut prev_sched = t0;
     let mut ticks = 0;
+    let loop_start = now_ns();
     // Command k-1 with its arrival time, collected while waiting for tick k.
     let mut pending: Option<(CommandV1, u64)> = None;
     let mut first_missing: Option<u64> = None;
@@ -203,6 +206,7 @@ fn run() -> i32 {
         prev_sched = sched;
         ticks += 1;
     }
+    let loop_s = (now_ns().saturating_sub(loop_start)) as f64 / 1e9;
     // End of run (or stop): rotors off, then tell everyone downstream.
     let end = Stamp {
         seq: END_OF_RUN,
@@ -216,6 +220,7 @@ fn run() -> i32 {
         service: "plant",
         mode: cfg.stack.mode,
         ticks,
+        loop_s,
         applied: applied_n,
         missing_commands: missing,
         first_missing_seq: first_missing,
@@ -226,9 +231,12 @@ fn run() -> i32 {
         e2e_us: e2e.summary(),
         rt,
     };
-    if let Err(e) = write_summary(std::path::Path::new(&cfg.stack.log_dir), "plant.json", &s) {
-        eprintln!("warning: {e}");
-    }
+    write_report(
+        &cfg.stack.log_dir,
+        "plant.json",
+        &s,
+        &[(&wake, "wake.hgrm"), (&e2e, "e2e.hgrm")],
+    );
     // Give the others a moment to read the end marker before our ports go away.
     std::thread::sleep(Duration::from_millis(200));
     exit::OK

@@ -203,3 +203,85 @@ pub fn controls(path: &Path, title: &str, rows: &[TrajectoryRow]) -> anyhow::Res
         ],
     )
 }
+
+/// Reads the percentile distribution of an `.hgrm` file: (1/(1-percentile), value us).
+pub fn read_hgrm(path: &Path) -> Vec<(f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            match f.as_slice() {
+                [v, p, _, ..] => {
+                    let (v, p) = (v.parse::<f64>().ok()?, p.parse::<f64>().ok()?);
+                    (p < 1.0).then(|| (1.0 / (1.0 - p), v.max(0.01)))
+                }
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// Latency percentile distributions (log-log), the usual HdrHistogram view.
+pub fn latency(
+    path: &Path,
+    title: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> anyhow::Result<()> {
+    ensure_font();
+    let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let ymax = series
+        .iter()
+        .flat_map(|s| s.1.iter().map(|p| p.1))
+        .fold(1.0, f64::max)
+        * 2.0;
+    let xmax = series
+        .iter()
+        .flat_map(|s| s.1.iter().map(|p| p.0))
+        .fold(10.0, f64::max)
+        * 1.5;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d((1.0..xmax).log_scale(), (0.1..ymax).log_scale())
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("1/(1-percentile)  (10 = p90, 100 = p99, 1000 = p99.9)")
+        .y_desc("latency [us]")
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(e)?;
+    let colors = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+        RGBColor(90, 90, 90),
+    ];
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let c = colors[i % colors.len()];
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .map_err(e)?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(e)?;
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

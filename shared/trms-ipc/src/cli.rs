@@ -56,3 +56,22 @@ pub fn fail(code: i32, msg: impl std::fmt::Display) -> ! {
     eprintln!("error: {msg}");
     std::process::exit(code)
 }
+
+/// Writes a service's summary and its histograms (`.hgrm`) into the run directory; failures
+/// are warnings (a service never fails its run over a report).
+pub fn write_report(
+    dir: &str,
+    summary_name: &str,
+    summary: &impl serde::Serialize,
+    hists: &[(&crate::timing::Latency, &str)],
+) {
+    let dir = Path::new(dir);
+    if let Err(e) = write_summary(dir, summary_name, summary) {
+        eprintln!("warning: {e}");
+    }
+    for (h, name) in hists {
+        if let Err(e) = h.write_hgrm(&dir.join(name)) {
+            eprintln!("warning: cannot write {}: {e}", dir.join(name).display());
+        }
+    }
+}

@@ -7,6 +7,7 @@
 //! - [`timing`]: absolute-time ticks, the monotonic clock, latency histograms;
 //! - [`rt`]: real-time setup of the loop thread (priority, memory locking, timer slack).
 
+pub mod binlog;
 pub mod cli;
 pub mod ports;
 pub mod rt;

@@ -83,3 +83,50 @@ pub struct LatencySummary {
     pub deadline_us: f64,
     pub deadline_misses: u64,
 }
+
+impl Latency {
+    /// Writes the percentile distribution in HdrHistogram's `.hgrm` text format (values in
+    /// microseconds), which the usual HdrHistogram plotters read.
+    pub fn write_hgrm(&self, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(
+            f,
+            "{:>12} {:>14} {:>10} {:>14}\n",
+            "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
+        )?;
+        for v in self.h.iter_quantiles(5) {
+            let q = v.quantile_iterated_to();
+            let inv = if q < 1.0 {
+                format!("{:>14.2}", 1.0 / (1.0 - q))
+            } else {
+                format!("{:>14}", "")
+            };
+            writeln!(
+                f,
+                "{:>12.3} {:>14.12} {:>10} {inv}",
+                v.value_iterated_to() as f64 / 1e3,
+                q,
+                v.count_since_last_iteration()
+            )?;
+        }
+        let s = self.summary();
+        writeln!(
+            f,
+            "#[Mean    = {:>12.3}, StdDeviation   = {:>12.3}]",
+            self.h.mean() / 1e3,
+            self.h.stdev() / 1e3
+        )?;
+        writeln!(
+            f,
+            "#[Max     = {:>12.3}, Total count    = {:>12}]",
+            s.max, s.count
+        )?;
+        writeln!(
+            f,
+            "#[Out of range = {}, deadline misses = {} (deadline {} us)]",
+            s.out_of_range, s.deadline_misses, s.deadline_us
+        )?;
+        f.flush()
+    }
+}

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod log;
 pub mod run;
 pub mod sim;
 pub mod tables;

@@ -190,6 +190,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         "controller": law.name(),
         "mode": mode,
         "cycles": plant["ticks"],
+        "cycles_per_s": plant["ticks"].as_f64().unwrap_or(0.0) / plant["loop_s"].as_f64().unwrap_or(f64::NAN),
         "deadline_misses": plant["e2e_us"]["deadline_misses"],
         "error_index": log["indices"]["error_index"],
         "control_index": log["indices"]["control_index"],
@@ -221,6 +222,28 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         &out,
         &format!("{} / {} ({mode})", name.name(), law.name()),
         &rows,
+    )?;
+    let hists: Vec<(String, Vec<(f64, f64)>)> = [
+        "e2e",
+        "wake",
+        "hop-plant-observer",
+        "hop-observer-controller",
+        "observer-compute",
+        "controller-compute",
+    ]
+    .iter()
+    .map(|n| {
+        (
+            n.to_string(),
+            crate::plot::read_hgrm(&out.join(format!("{n}.hgrm"))),
+        )
+    })
+    .filter(|(_, v)| !v.is_empty())
+    .collect();
+    crate::plot::latency(
+        &out.join("latency.png"),
+        &format!("{} ({mode}): latency percentiles", name.name()),
+        &hists,
     )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
