@@ -1,6 +1,7 @@
 //! trms-logger: subscribes to every topic, writes every tick it can assemble to
 //! `trajectory.csv` (the same columns as `trms sim`), and accounts for every sample it missed
-//! by sequence number. It never slows the loop: its subscriber buffers are large and the
+//! by sequence number. It never slows the loop: it polls every 10 ms instead of waking on
+//! every sample, its subscriber buffers are large and the
 //! publishers overwrite the oldest sample when it lags (safe overflow, no back-pressure).
 //!
 //! Exit codes: 0 end of run or SIGINT/SIGTERM (files flushed), 2 bad configuration, 3
@@ -60,6 +61,7 @@ struct Summary {
 
 const RING: usize = SUBSCRIBER_BUFFER * 2;
 const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
+const POLL: Duration = Duration::from_millis(10);
 
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
@@ -78,7 +80,7 @@ fn run() -> i32 {
     let (esub, _) = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
-    let (csub, clis) = open::<CommandV1>(&node, inst, Topic::Command)
+    let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
@@ -147,7 +149,9 @@ fn run() -> i32 {
     let mut next_row = 0u64;
     let mut max_cmd: Option<u64> = None;
     while !stopped(&stop) {
-        let _ = clis.timed_wait(|_| {}, Duration::from_millis(50));
+        // Poll instead of waking on every event: a wake-up per tick would take CPU from the loop
+        // on a 2-core machine; the subscriber buffers hold a second of samples.
+        std::thread::sleep(POLL);
         let mut any = false;
         while let Ok(Some(s)) = msub.receive() {
             any = true;
