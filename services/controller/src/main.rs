@@ -12,7 +12,7 @@ use trms_core::control::LawKind;
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::sim::build_loop;
 use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
-use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::ports::{node, open, send, wait_input, Topic};
 use trms_ipc::samples::{CommandV1, EstimateV1, Stamp, END_OF_RUN};
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
 
@@ -58,9 +58,10 @@ fn run() -> i32 {
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "controller").unwrap_or_else(|e| fail(exit::IPC, e));
     let inst = &cfg.stack.instance;
-    let (esub, elis) = open::<EstimateV1>(&node, inst, Topic::Estimate)
+    let rx = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
+    let (esub, _) = &rx;
     let (cpub, cnot) = open::<CommandV1>(&node, inst, Topic::Command)
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
@@ -73,7 +74,12 @@ fn run() -> i32 {
     let mut done = false;
     let mut code = exit::OK;
     while !done && !stopped(&stop) {
-        let _ = elis.timed_wait(|_| {}, Duration::from_millis(100));
+        wait_input(
+            &rx,
+            cfg.stack.wait,
+            cfg.stack.spin_us,
+            Duration::from_millis(100),
+        );
         let mut any = false;
         while let Ok(Some(s)) = esub.receive() {
             any = true;

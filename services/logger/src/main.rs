@@ -120,6 +120,31 @@ fn run() -> i32 {
             bin_errors += 1;
         }
     };
+    // Interval histograms (HdrHistogram interval-log format, one per second of ticks) of the
+    // chain latency: command k published minus tick k's scheduled time.
+    let ilog_path = dir.join("chain-intervals.hlog");
+    let mut ilog_file = std::fs::File::create(&ilog_path).unwrap_or_else(|e| {
+        fail(
+            exit::CONFIG,
+            format!("cannot write {}: {e}", ilog_path.display()),
+        )
+    });
+    let mut ser = hdrhistogram::serialization::V2Serializer::new();
+    let base = std::time::SystemTime::now();
+    let mut ilog = hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder::new()
+        .add_comment("trms-logger: chain latency (command published - tick scheduled), ns")
+        .with_base_time(base)
+        .with_start_time(base)
+        .begin_log_with(&mut ilog_file, &mut ser)
+        .unwrap_or_else(|e| {
+            fail(
+                exit::CONFIG,
+                format!("cannot write {}: {e:?}", ilog_path.display()),
+            )
+        });
+    let mut interval =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("bounds");
+    let ticks_per_interval = cfg.core.loop_.rate_hz.round().max(1.0) as u64;
     let dt = cfg.core.loop_.dt();
     let every = (cfg.core.indices.sample_period_s / dt).round() as u64;
     let mut acc = IndexAccumulator::new(
@@ -212,6 +237,22 @@ fn run() -> i32 {
                 applied: m.measurement().applied_duty,
             };
             acc.push(k, rec.reference.raw, rec.truth.angle, rec.applied);
+            let _ = interval.record(
+                c.stamp
+                    .published_ns
+                    .saturating_sub(c.stamp.scheduled_ns)
+                    .max(1),
+            );
+            if (k + 1) % ticks_per_interval == 0 {
+                let start = Duration::from_secs_f64((k + 1 - ticks_per_interval) as f64 * dt);
+                let _ = ilog.write_histogram(
+                    &interval,
+                    start,
+                    Duration::from_secs(1),
+                    hdrhistogram::serialization::interval_log::Tag::new("chain"),
+                );
+                interval.reset();
+            }
             if !write_failed && w.serialize(TrajectoryRow::from(&rec)).is_err() {
                 // A full disk must not stop the loop: count and carry on.
                 eprintln!(

@@ -11,7 +11,7 @@ use std::time::Duration;
 use trms_core::observer::Observer;
 use trms_core::Axes;
 use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
-use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::ports::{node, open, send, wait_input, Topic};
 use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, Stamp, END_OF_RUN};
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
 
@@ -47,9 +47,10 @@ fn run() -> i32 {
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "observer").unwrap_or_else(|e| fail(exit::IPC, e));
     let inst = &cfg.stack.instance;
-    let (msub, mlis) = open::<MeasurementV1>(&node, inst, Topic::Measurement)
+    let rx = open::<MeasurementV1>(&node, inst, Topic::Measurement)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
+    let (msub, _) = &rx;
     let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
@@ -70,7 +71,12 @@ fn run() -> i32 {
     let mut done = false;
     let mut code = exit::OK;
     while !done && !stopped(&stop) {
-        let _ = mlis.timed_wait(|_| {}, Duration::from_millis(100));
+        wait_input(
+            &rx,
+            cfg.stack.wait,
+            cfg.stack.spin_us,
+            Duration::from_millis(100),
+        );
         let mut any = false;
         while let Ok(Some(s)) = msub.receive() {
             any = true;

@@ -199,3 +199,39 @@ pub fn remove_run_leftovers(cfg: &Config) -> usize {
     }
     removed
 }
+
+/// Waits until `sub` probably has a sample, at most `timeout`, by the configured strategy;
+/// listener events are always consumed so they never pile up.
+pub fn wait_input<T: Debug + ZeroCopySend + 'static>(
+    rx: &Rx<T>,
+    wait: crate::stack::Wait,
+    spin_us: u64,
+    timeout: std::time::Duration,
+) {
+    use crate::stack::Wait;
+    use crate::timing::now_ns;
+    let (sub, lis) = rx;
+    let spin_until = |ns: u64| {
+        let end = now_ns() + ns;
+        while !sub.has_samples().unwrap_or(true) && now_ns() < end {
+            std::hint::spin_loop();
+        }
+    };
+    match wait {
+        Wait::Block => {
+            let _ = lis.timed_wait(|_| {}, timeout);
+        }
+        Wait::Spin => {
+            spin_until(timeout.as_nanos() as u64);
+            let _ = lis.try_wait(|_| {});
+        }
+        Wait::Hybrid => {
+            spin_until(spin_us * 1000);
+            if sub.has_samples().unwrap_or(true) {
+                let _ = lis.try_wait(|_| {});
+            } else {
+                let _ = lis.timed_wait(|_| {}, timeout);
+            }
+        }
+    }
+}

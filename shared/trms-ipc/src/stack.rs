@@ -16,6 +16,20 @@ pub enum Mode {
     Lockstep,
 }
 
+/// How the observer and controller wait for their input. A measured choice: on 2 cores a
+/// spinning process steals the core the next stage needs (see the architecture notes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Wait {
+    /// Block on the event (no CPU while idle).
+    #[default]
+    Block,
+    /// Poll the subscriber without sleeping.
+    Spin,
+    /// Poll for `spin_us`, then block.
+    Hybrid,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StackSection {
@@ -26,6 +40,10 @@ pub struct StackSection {
     /// iceoryx2 root path (empty: iceoryx2's default).
     pub iceoryx_root: String,
     pub mode: Mode,
+    /// Waiting strategy of the observer and controller.
+    pub wait: Wait,
+    /// Spin phase of the hybrid strategy, us.
+    pub spin_us: u64,
     /// Lockstep: how long the plant waits for a command before counting it missing, ms.
     pub lockstep_timeout_ms: u64,
     /// Consecutive ticks without a valid command before the plant enters its safe state.
@@ -50,6 +68,8 @@ impl Default for StackSection {
             iceoryx_prefix: "trms_".into(),
             iceoryx_root: String::new(),
             mode: Mode::Realtime,
+            wait: Wait::Block,
+            spin_us: 50,
             lockstep_timeout_ms: 1000,
             max_missed_commands: 3,
             deadline_us: 1000,
