@@ -243,7 +243,7 @@ fn run() -> i32 {
                     .saturating_sub(c.stamp.scheduled_ns)
                     .max(1),
             );
-            if (k + 1) % ticks_per_interval == 0 {
+            if (k + 1).is_multiple_of(ticks_per_interval) {
                 let start = Duration::from_secs_f64((k + 1 - ticks_per_interval) as f64 * dt);
                 let _ = ilog.write_histogram(
                     &interval,
