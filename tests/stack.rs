@@ -97,6 +97,14 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
         assert_eq!(rep[t]["last_seq"], 3000, "{rep}");
     }
     assert_eq!(rep["corrupt"], 0);
+    // Every service reported its health at least once.
+    let health = std::fs::read_to_string(dir.path("run").join("health.csv")).unwrap();
+    for svc in ["plant", "observer", "controller", "logger"] {
+        assert!(
+            health.lines().any(|l| l.split(',').nth(1) == Some(svc)),
+            "no health from {svc}: {health}"
+        );
+    }
     for f in [
         "e2e.hgrm",
         "observer-compute.hgrm",

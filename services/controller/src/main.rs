@@ -66,9 +66,14 @@ fn run() -> i32 {
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
+    let mut health =
+        trms_ipc::ports::HealthReporter::new(&node, inst, 3).unwrap_or_else(|e| fail(exit::IPC, e));
     let _rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
-    let budget = cfg.stack.deadline_us * 1000;
-    let (mut hop, mut compute) = (Latency::new(budget), Latency::new(budget));
+    let d = cfg.stack.deadlines_us;
+    let (mut hop, mut compute) = (
+        Latency::new(d.hop * 1000),
+        Latency::new(d.controller * 1000),
+    );
     let mut commands = 0u64;
     let mut last_input = now_ns();
     let mut done = false;
@@ -109,6 +114,7 @@ fn run() -> i32 {
             };
             send(&cpub, &cnot, CommandV1::new(stamp, &c, &r, dt));
             commands += 1;
+            health.tick(commands, e.stamp.seq, compute.deadline_misses, 0);
         }
         if any {
             last_input = now_ns();

@@ -17,7 +17,7 @@ use trms_core::sim::{TickRecord, TrajectoryRow};
 use trms_ipc::binlog::{bytes_of, write_frame, Kind};
 use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_summary};
 use trms_ipc::ports::{node, open, Topic, SUBSCRIBER_BUFFER};
-use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, END_OF_RUN};
+use trms_ipc::samples::{CommandV1, EstimateV1, HealthV1, MeasurementV1, END_OF_RUN};
 use trms_ipc::timing::now_ns;
 
 #[derive(Parser)]
@@ -54,6 +54,8 @@ struct Summary {
     command: Seqs,
     /// Ticks whose command arrived but whose measurement or estimate was lost.
     incomplete_ticks: u64,
+    /// Health reports received from all services (health.csv).
+    health_reports: u64,
     /// Raw samples not written to samples.bin because writing failed (full disk, ...).
     binlog_unwritten: u64,
     indices: Indices,
@@ -84,6 +86,11 @@ fn run() -> i32 {
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
+    let mut health =
+        trms_ipc::ports::HealthReporter::new(&node, inst, 4).unwrap_or_else(|e| fail(exit::IPC, e));
+    let (hsub, _) = open::<HealthV1>(&node, inst, Topic::Health)
+        .and_then(|c| c.subscriber(64))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
     let dir = Path::new(&cfg.stack.log_dir);
     std::fs::create_dir_all(dir).unwrap_or_else(|e| {
         fail(
@@ -145,6 +152,24 @@ fn run() -> i32 {
     let mut interval =
         hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("bounds");
     let ticks_per_interval = cfg.core.loop_.rate_hz.round().max(1.0) as u64;
+    let hpath = dir.join("health.csv");
+    let mut hcsv = csv::Writer::from_path(&hpath).unwrap_or_else(|e| {
+        fail(
+            exit::CONFIG,
+            format!("cannot write {}: {e}", hpath.display()),
+        )
+    });
+    let _ = hcsv.write_record([
+        "published_ns",
+        "service",
+        "pid",
+        "report",
+        "processed",
+        "last_seq",
+        "deadline_misses",
+        "missing",
+    ]);
+    let mut health_reports = 0u64;
     let dt = cfg.core.loop_.dt();
     let every = (cfg.core.indices.sample_period_s / dt).round() as u64;
     let mut acc = IndexAccumulator::new(
@@ -189,6 +214,30 @@ fn run() -> i32 {
             frame(&mut bin, Kind::Measurement, bytes_of(&m));
             meas[(m.stamp.seq % RING as u64) as usize] = m;
         }
+        while let Ok(Some(s)) = hsub.receive() {
+            let h = *s.payload();
+            health_reports += 1;
+            let name = ["?", "plant", "observer", "controller", "logger"]
+                .get(h.service as usize)
+                .copied()
+                .unwrap_or("?");
+            let _ = hcsv.write_record([
+                h.stamp.published_ns.to_string(),
+                name.to_string(),
+                h.pid.to_string(),
+                h.stamp.seq.to_string(),
+                h.processed.to_string(),
+                h.last_seq.to_string(),
+                h.deadline_misses.to_string(),
+                h.missing.to_string(),
+            ]);
+        }
+        health.tick(
+            rows,
+            next_row.saturating_sub(1),
+            0,
+            incomplete + ms.missed + es.missed + cs.missed,
+        );
         while let Ok(Some(s)) = esub.receive() {
             any = true;
             let e = *s.payload();
@@ -277,6 +326,7 @@ fn run() -> i32 {
     }
     let _ = w.flush();
     let _ = bin.flush();
+    let _ = hcsv.flush();
     let s = Summary {
         service: "logger",
         rows,
@@ -284,6 +334,7 @@ fn run() -> i32 {
         estimate: es,
         command: cs,
         incomplete_ticks: incomplete,
+        health_reports,
         binlog_unwritten: bin_errors,
         indices: acc.finish(),
     };

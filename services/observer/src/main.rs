@@ -58,12 +58,14 @@ fn run() -> i32 {
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
+    let mut health =
+        trms_ipc::ports::HealthReporter::new(&node, inst, 2).unwrap_or_else(|e| fail(exit::IPC, e));
     let _rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
-    let budget = cfg.stack.deadline_us * 1000;
+    let d = cfg.stack.deadlines_us;
     let (mut hop, mut compute, mut levant) = (
-        Latency::new(budget),
-        Latency::new(budget),
-        Latency::new(budget),
+        Latency::new(d.hop * 1000),
+        Latency::new(d.observer * 1000),
+        Latency::new(d.levant * 1000),
     );
     let (mut estimates, mut without_cmd) = (0u64, 0u64);
     let mut last_cmd: Option<CommandV1> = None;
@@ -120,6 +122,7 @@ fn run() -> i32 {
             };
             send(&epub, &enot, EstimateV1::new(stamp, &e, dt, levant_ns));
             estimates += 1;
+            health.tick(estimates, k, compute.deadline_misses, without_cmd);
         }
         if any {
             last_input = now_ns();

@@ -92,6 +92,8 @@ fn run() -> i32 {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }
     let stop = stop_flag();
+    let mut health =
+        trms_ipc::ports::HealthReporter::new(&node, inst, 1).unwrap_or_else(|e| fail(exit::IPC, e));
     let rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
 
     let faults = sc.faults.overlay(&cfg.core.faults);
@@ -102,8 +104,8 @@ fn run() -> i32 {
         dt / f64::from(cfg.core.loop_.plant_substeps),
     );
     let mut sensor = Sensor::new(cfg.core.sensor);
-    let mut wake = Latency::new(cfg.stack.deadline_us * 1000);
-    let mut e2e = Latency::new(cfg.stack.deadline_us * 1000);
+    let mut wake = Latency::new(cfg.stack.deadlines_us.wake * 1000);
+    let mut e2e = Latency::new(cfg.stack.deadlines_us.e2e * 1000);
     let (mut applied_n, mut missing, mut stale, mut invalid, mut safe_entries) =
         (0u64, 0u64, 0u64, 0u64, 0u64);
     let mut applied = Axes::splat(0.0);
@@ -205,6 +207,7 @@ fn run() -> i32 {
         plant.advance(applied, dt);
         prev_sched = sched;
         ticks += 1;
+        health.tick(ticks, k, e2e.deadline_misses, missing);
     }
     let loop_s = (now_ns().saturating_sub(loop_start)) as f64 / 1e9;
     // End of run (or stop): rotors off, then tell everyone downstream.

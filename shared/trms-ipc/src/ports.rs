@@ -28,6 +28,7 @@ pub enum Topic {
     Measurement,
     Estimate,
     Command,
+    Health,
 }
 
 impl Topic {
@@ -36,6 +37,7 @@ impl Topic {
             Topic::Measurement => "measurement",
             Topic::Estimate => "estimate",
             Topic::Command => "command",
+            Topic::Health => "health",
         }
     }
 }
@@ -233,5 +235,52 @@ pub fn wait_input<T: Debug + ZeroCopySend + 'static>(
                 let _ = lis.timed_wait(|_| {}, timeout);
             }
         }
+    }
+}
+
+/// Publishes a [`HealthV1`](crate::samples::HealthV1) once per period from a service's loop.
+pub struct HealthReporter {
+    tx: Tx<crate::samples::HealthV1>,
+    service: u32,
+    period_ns: u64,
+    next_ns: u64,
+    count: u64,
+}
+
+impl HealthReporter {
+    pub fn new(node: &Node<S>, instance: &str, service: u32) -> Result<Self, PortError> {
+        let tx = open::<crate::samples::HealthV1>(node, instance, Topic::Health)?.publisher()?;
+        Ok(Self {
+            tx,
+            service,
+            period_ns: 1_000_000_000,
+            next_ns: 0,
+            count: 0,
+        })
+    }
+
+    /// Call from the loop; sends only when a period has passed.
+    #[inline]
+    pub fn tick(&mut self, processed: u64, last_seq: u64, deadline_misses: u64, missing: u64) {
+        let now = crate::timing::now_ns();
+        if now < self.next_ns {
+            return;
+        }
+        self.next_ns = now + self.period_ns;
+        let h = crate::samples::HealthV1 {
+            stamp: crate::samples::Stamp {
+                seq: self.count,
+                scheduled_ns: now,
+                published_ns: now,
+            },
+            service: self.service,
+            pid: std::process::id(),
+            processed,
+            last_seq,
+            deadline_misses,
+            missing,
+        };
+        self.count += 1;
+        send(&self.tx.0, &self.tx.1, h);
     }
 }

@@ -181,6 +181,26 @@ impl CommandV1 {
     }
 }
 
+/// A service's periodic health report (once a second): is it alive, and is it keeping up.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("trms::HealthV1")]
+pub struct HealthV1 {
+    /// `seq` counts this service's reports.
+    pub stamp: Stamp,
+    /// 1 plant, 2 observer, 3 controller, 4 logger.
+    pub service: u32,
+    pub pid: u32,
+    /// Samples (ticks) processed so far.
+    pub processed: u64,
+    /// Seq of the last tick handled.
+    pub last_seq: u64,
+    /// Deadline misses so far (the service's main budget).
+    pub deadline_misses: u64,
+    /// Inputs missing or lost so far (missing commands, estimates without command, gaps).
+    pub missing: u64,
+}
+
 /// Compile-time guarantees that the samples stay plain fixed-size data.
 const _: () = {
     assert!(std::mem::size_of::<MeasurementV1>() < 512);

@@ -30,6 +30,35 @@ pub enum Wait {
     Hybrid,
 }
 
+/// Deadline budget of each stage, us.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Deadlines {
+    /// Command arrival at the plant after the tick's scheduled time: the loop's deadline.
+    pub e2e: u64,
+    /// Plant wake-up lateness.
+    pub wake: u64,
+    /// Each hop's publish-to-receive.
+    pub hop: u64,
+    /// Observer step, Levant differentiators, controller step.
+    pub observer: u64,
+    pub levant: u64,
+    pub controller: u64,
+}
+
+impl Default for Deadlines {
+    fn default() -> Self {
+        Self {
+            e2e: 1000,
+            wake: 500,
+            hop: 300,
+            observer: 20,
+            levant: 5,
+            controller: 20,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StackSection {
@@ -48,8 +77,8 @@ pub struct StackSection {
     pub lockstep_timeout_ms: u64,
     /// Consecutive ticks without a valid command before the plant enters its safe state.
     pub max_missed_commands: u32,
-    /// Deadline of the whole loop (command arrival after the tick's scheduled time), us.
-    pub deadline_us: u64,
+    /// Deadline budgets per stage, us; each histogram counts the samples over its budget.
+    pub deadlines_us: Deadlines,
     /// Real-time priority of the loop thread (1-99); 0 keeps SCHED_OTHER.
     pub rt_priority: u8,
     /// CPU to pin the loop thread to (-1: no pinning).
@@ -72,7 +101,7 @@ impl Default for StackSection {
             spin_us: 50,
             lockstep_timeout_ms: 1000,
             max_missed_commands: 3,
-            deadline_us: 1000,
+            deadlines_us: Deadlines::default(),
             rt_priority: 0,
             cpu: -1,
             log_dir: "runs/stack".into(),
@@ -143,9 +172,15 @@ impl StackConfig {
                 s.iceoryx_prefix
             )));
         }
-        if s.lockstep_timeout_ms == 0 || s.deadline_us == 0 || s.max_missed_commands == 0 {
+        let d = &s.deadlines_us;
+        if [d.e2e, d.wake, d.hop, d.observer, d.levant, d.controller].contains(&0) {
             return Err(StackConfigError::Invalid(
-                "lockstep_timeout_ms, deadline_us and max_missed_commands must be positive".into(),
+                "deadlines_us: every budget must be positive".into(),
+            ));
+        }
+        if s.lockstep_timeout_ms == 0 || s.max_missed_commands == 0 {
+            return Err(StackConfigError::Invalid(
+                "lockstep_timeout_ms and max_missed_commands must be positive".into(),
             ));
         }
         if s.rt_priority > 99 {
