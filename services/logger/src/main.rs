@@ -256,7 +256,11 @@ fn run() -> i32 {
             cs.see(c.stamp.seq);
             frame(&mut bin, Kind::Command, bytes_of(&c));
             max_cmd = Some(max_cmd.map_or(c.stamp.seq, |m: u64| m.max(c.stamp.seq)));
-            cmds[(c.stamp.seq % RING as u64) as usize] = c;
+            // A rogue publisher's bad command never replaces the controller's valid one.
+            let slot = &mut cmds[(c.stamp.seq % RING as u64) as usize];
+            if slot.stamp.seq != c.stamp.seq || !slot.is_valid() {
+                *slot = c;
+            }
         }
         // Assemble rows in seq order; a tick still incomplete 64 ticks after a later command
         // (or at the end) has lost a sample and is counted, not written.

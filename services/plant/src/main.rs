@@ -48,6 +48,8 @@ struct Summary {
     stale_commands: u64,
     invalid_commands: u64,
     safe_state_entries: u64,
+    max_detection_ticks: u32,
+    invalid_commands_applied: u64,
     wake_late_us: LatencySummary,
     e2e_us: LatencySummary,
     rt: trms_ipc::rt::RtReport,
@@ -110,6 +112,9 @@ fn run() -> i32 {
         (0u64, 0u64, 0u64, 0u64, 0u64);
     let mut applied = Axes::splat(0.0);
     let mut consecutive_misses = 0u32;
+    // Ticks from the last valid command to the safe state, worst case over the run.
+    let mut max_detection = 0u32;
+    let mut invalid_applied = 0u64;
     let mut in_safe_state = false;
     let lockstep = cfg.stack.mode == Mode::Lockstep;
     let timeout = Duration::from_millis(cfg.stack.lockstep_timeout_ms);
@@ -120,16 +125,25 @@ fn run() -> i32 {
     // Command k-1 with its arrival time, collected while waiting for tick k.
     let mut pending: Option<(CommandV1, u64)> = None;
     let mut first_missing: Option<u64> = None;
-    let drain = |want: u64, pending: &mut Option<(CommandV1, u64)>, stale: &mut u64| {
-        while let Ok(Some(s)) = csub.receive() {
-            let c = *s.payload();
-            if c.stamp.seq == want {
-                *pending = Some((c, now_ns()));
-            } else if c.stamp.seq < want {
-                *stale += 1;
+    // A valid command for the wanted tick is never displaced by another (a rogue publisher's
+    // bad command counts as rejected and changes nothing).
+    let drain =
+        |want: u64, pending: &mut Option<(CommandV1, u64)>, stale: &mut u64, invalid: &mut u64| {
+            while let Ok(Some(s)) = csub.receive() {
+                let c = *s.payload();
+                if c.stamp.seq == want {
+                    if c.is_valid() {
+                        if pending.is_none() {
+                            *pending = Some((c, now_ns()));
+                        }
+                    } else {
+                        *invalid += 1;
+                    }
+                } else if c.stamp.seq < want {
+                    *stale += 1;
+                }
             }
-        }
-    };
+        };
     for k in 0..=last {
         if stopped(&stop) {
             break;
@@ -140,10 +154,10 @@ fn run() -> i32 {
             // The next tick as soon as command k-1 is here (or the timeout passed).
             let give_up = now_ns() + timeout.as_nanos() as u64;
             if k > 0 {
-                drain(k - 1, &mut pending, &mut stale);
+                drain(k - 1, &mut pending, &mut stale, &mut invalid);
                 while pending.is_none() && now_ns() < give_up && !stopped(&stop) {
                     let _ = clis.timed_wait(|_| {}, Duration::from_millis(5));
-                    drain(k - 1, &mut pending, &mut stale);
+                    drain(k - 1, &mut pending, &mut stale, &mut invalid);
                 }
             }
             sched = now_ns();
@@ -153,7 +167,7 @@ fn run() -> i32 {
             // happen; then sleep to the tick on absolute time.
             if k > 0 {
                 loop {
-                    drain(k - 1, &mut pending, &mut stale);
+                    drain(k - 1, &mut pending, &mut stale, &mut invalid);
                     let left = sched.saturating_sub(now_ns());
                     if pending.is_some() || left < 200_000 {
                         break;
@@ -165,22 +179,17 @@ fn run() -> i32 {
             late = now_ns().saturating_sub(sched);
             wake.record(late);
             if k > 0 {
-                drain(k - 1, &mut pending, &mut stale);
+                drain(k - 1, &mut pending, &mut stale, &mut invalid);
             }
         }
         if k > 0 {
             match pending.take() {
                 Some((c, arrived)) => {
                     e2e.record(arrived.saturating_sub(prev_sched));
-                    if c.is_valid() {
-                        applied = Axes::new(c.duty[0], c.duty[1]);
-                        applied_n += 1;
-                        consecutive_misses = 0;
-                        in_safe_state = false;
-                    } else {
-                        invalid += 1;
-                        consecutive_misses += 1;
-                    }
+                    applied = Axes::new(c.duty[0], c.duty[1]);
+                    applied_n += 1;
+                    consecutive_misses = 0;
+                    in_safe_state = false;
                 }
                 None => {
                     missing += 1;
@@ -191,10 +200,17 @@ fn run() -> i32 {
             if consecutive_misses >= cfg.stack.max_missed_commands && !in_safe_state {
                 in_safe_state = true;
                 safe_entries += 1;
+                max_detection = max_detection.max(consecutive_misses);
             }
             if in_safe_state {
                 applied = Axes::splat(0.0);
             }
+        }
+        // Defence in depth: whatever happened above, a non-finite or out-of-range duty is
+        // never handed to the actuators (counted: it must stay zero).
+        if !(applied.is_finite() && applied.h.abs() <= 1.0 && applied.v.abs() <= 1.0) {
+            invalid_applied += 1;
+            applied = Axes::splat(0.0);
         }
         let truth = plant.state();
         let m = sensor.measure(&truth, applied);
@@ -230,6 +246,8 @@ fn run() -> i32 {
         stale_commands: stale,
         invalid_commands: invalid,
         safe_state_entries: safe_entries,
+        max_detection_ticks: max_detection,
+        invalid_commands_applied: invalid_applied,
         wake_late_us: wake.summary(),
         e2e_us: e2e.summary(),
         rt,

@@ -27,6 +27,8 @@ enum Command {
     Sim(cmd::sim::SimArgs),
     /// Run the loop as four processes (plant, observer, controller, logger) over iceoryx2.
     Run(cmd::run::RunArgs),
+    /// Break a running stack on purpose: kill, stop, rogue commands, CPU hog.
+    Inject(cmd::inject::InjectArgs),
     /// Read a run's binary sample log (samples.bin), also after a crash.
     Log(cmd::log::LogArgs),
     /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => cmd::sim::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Log(a) => cmd::log::run(a),
+        Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
         Command::Config => {

@@ -59,6 +59,27 @@ impl Default for Deadlines {
     }
 }
 
+/// Restart policy for crashed services (`trms run`; the systemd units use the same limits).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Supervision {
+    /// Restarts allowed per service within `window_s`; one more ends the run.
+    pub max_restarts: u32,
+    pub window_s: u64,
+    /// Pause before a restart, ms.
+    pub backoff_ms: u64,
+}
+
+impl Default for Supervision {
+    fn default() -> Self {
+        Self {
+            max_restarts: 20,
+            window_s: 60,
+            backoff_ms: 100,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StackSection {
@@ -85,6 +106,7 @@ pub struct StackSection {
     pub cpu: i32,
     /// Directory of the run's logs.
     pub log_dir: String,
+    pub supervision: Supervision,
     /// The plant starts ticking once this many subscribers read measurements (observer and
     /// logger: 2), or after 10 s with a warning.
     pub wait_for_subscribers: usize,
@@ -105,6 +127,7 @@ impl Default for StackSection {
             rt_priority: 0,
             cpu: -1,
             log_dir: "runs/stack".into(),
+            supervision: Supervision::default(),
             wait_for_subscribers: 2,
         }
     }

@@ -38,8 +38,9 @@ pub struct RunArgs {
     json: bool,
 }
 
-/// Children killed on drop, so an error (or a failing test) never leaves processes behind.
-struct Children(Vec<(&'static str, Child)>);
+/// Children killed on drop, and the run's shared memory removed after them, so an error (or
+/// a failing test) never leaves processes or resources behind.
+struct Children(Vec<(&'static str, Child)>, Option<iceoryx2::config::Config>);
 
 impl Drop for Children {
     fn drop(&mut self) {
@@ -47,7 +48,25 @@ impl Drop for Children {
             let _ = c.kill();
             let _ = c.wait();
         }
+        if let Some(ice) = &self.1 {
+            let _ = trms_ipc::ports::cleanup(ice, Duration::from_millis(500));
+            trms_ipc::ports::remove_run_leftovers(ice);
+        }
     }
+}
+
+/// `pids.json` of the run directory: how `trms inject` finds the services.
+fn write_pids(out: &Path, kids: &Children) -> anyhow::Result<()> {
+    let m: serde_json::Map<String, Value> = kids
+        .0
+        .iter()
+        .map(|(n, c)| (n.to_string(), json!(c.id())))
+        .collect();
+    std::fs::write(
+        out.join("pids.json"),
+        serde_json::to_string_pretty(&m)? + "\n",
+    )?;
+    Ok(())
 }
 
 fn service_bin(name: &str) -> anyhow::Result<PathBuf> {
@@ -121,23 +140,37 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             .spawn()
             .with_context(|| format!("cannot start {bin}"))
     };
-    let mut kids = Children(Vec::new());
-    kids.0.push(("logger", spawn("trms-logger", &[])?));
-    kids.0.push((
-        "controller",
-        spawn(
+    // Service table: name, binary, arguments. The plant is last: it starts the clock.
+    let specs: Vec<(&'static str, &'static str, Vec<String>)> = vec![
+        ("logger", "trms-logger", vec![]),
+        (
+            "controller",
             "trms-controller",
-            &["--scenario", name.name(), "--controller", law.name()],
-        )?,
-    ));
-    kids.0.push(("observer", spawn("trms-observer", &[])?));
-    kids.0.push((
-        "plant",
-        spawn(
+            vec![
+                "--scenario".into(),
+                name.name().into(),
+                "--controller".into(),
+                law.name().into(),
+            ],
+        ),
+        ("observer", "trms-observer", vec![]),
+        (
+            "plant",
             "trms-plant",
-            &["--scenario", name.name(), "--duration", &dur],
-        )?,
-    ));
+            vec![
+                "--scenario".into(),
+                name.name().into(),
+                "--duration".into(),
+                dur.clone(),
+            ],
+        ),
+    ];
+    let mut kids = Children(Vec::new(), cfg.iceoryx().ok());
+    for (svc, bin, args) in &specs {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        kids.0.push((svc, spawn(bin, &args)?));
+    }
+    write_pids(&out, &kids)?;
     let bar = indicatif::ProgressBar::new_spinner();
     bar.set_message(format!(
         "{} / {} ({mode}, {duration} s simulated)",
@@ -154,18 +187,70 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             }
             + 30.0,
     );
-    // Wait for every service to finish on its own (the plant ends the run).
-    let mut codes = Vec::new();
-    for (svc, child) in &mut kids.0 {
+    // Supervise: while the plant runs, a service that dies is restarted by the policy of
+    // `[stack.supervision]` (the same limits the systemd units apply); the plant ends the run.
+    let sup = cfg.stack.supervision;
+    let mut restarts: std::collections::BTreeMap<&str, Vec<Instant>> = Default::default();
+    let mut events = Vec::new();
+    let plant_idx = kids.0.len() - 1;
+    let mut codes: Vec<(&str, Option<i32>)> = Vec::new();
+    let mut finished = vec![false; plant_idx];
+    loop {
+        if start.elapsed() > limit {
+            bail!("the run did not finish within {limit:?}; all services stopped");
+        }
+        if let Some(st) = kids.0[plant_idx].1.try_wait()? {
+            codes.push(("plant", st.code()));
+            break;
+        }
+        for i in 0..plant_idx {
+            let svc = kids.0[i].0;
+            if finished[i] {
+                continue;
+            }
+            if let Some(st) = kids.0[i].1.try_wait()? {
+                if st.success() {
+                    // A clean exit: it saw the plant's end-of-run marker.
+                    finished[i] = true;
+                    codes.push((svc, st.code()));
+                    continue;
+                }
+                let times = restarts.entry(svc).or_default();
+                times.retain(|t| t.elapsed() < Duration::from_secs(sup.window_s));
+                if times.len() as u32 >= sup.max_restarts {
+                    bail!(
+                        "{svc} died ({st}) and exceeded {} restarts in {} s; all services stopped",
+                        sup.max_restarts,
+                        sup.window_s
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(sup.backoff_ms));
+                let (_, bin, args) = &specs[i];
+                let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                kids.0[i].1 = spawn(bin, &args)?;
+                times.push(Instant::now());
+                events.push(json!({"service": svc, "exit": st.to_string(), "at_s": start.elapsed().as_secs_f64()}));
+                bar.println(format!("restarted {svc} ({st})"));
+                write_pids(&out, &kids)?;
+            }
+        }
+        bar.tick();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The others stop at the plant's end-of-run marker; give them a moment, then stop them.
+    let grace = Instant::now();
+    for (i, (svc, child)) in kids.0[..plant_idx].iter_mut().enumerate() {
+        if finished[i] {
+            continue;
+        }
         loop {
             if let Some(st) = child.try_wait()? {
                 codes.push((*svc, st.code()));
                 break;
             }
-            if start.elapsed() > limit {
-                bail!("{svc} did not finish within {limit:?}; all services stopped");
+            if grace.elapsed() > Duration::from_secs(10) {
+                bail!("{svc} did not stop after the end of the run");
             }
-            bar.tick();
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -208,6 +293,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                   "invalid_commands": plant["invalid_commands"], "safe_state_entries": plant["safe_state_entries"]},
         "logger": {"received": log["rows"], "missed": log["incomplete_ticks"],
                    "measurement": log["measurement"], "estimate": log["estimate"], "command": log["command"]},
+        "faults": {
+            "safe_state_entries": plant["safe_state_entries"],
+            "max_detection_ticks": plant["max_detection_ticks"],
+            "invalid_commands_rejected": plant["invalid_commands"],
+            "stale_commands_rejected": plant["stale_commands"],
+            "invalid_commands_applied": plant["invalid_commands_applied"],
+            "restarts": {
+                "plant": 0,
+                "observer": restarts.get("observer").map_or(0, Vec::len),
+                "controller": restarts.get("controller").map_or(0, Vec::len),
+                "logger": restarts.get("logger").map_or(0, Vec::len),
+            },
+            "events": events,
+        },
         "wall_s": start.elapsed().as_secs_f64(),
         "run_dir": out,
     });
