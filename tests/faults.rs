@@ -17,7 +17,7 @@ fn controller_deaths_and_rogue_commands() {
     let dir = Scratch::new("faults");
     let run = dir.path("run");
     let r = run.to_str().unwrap().to_string();
-    let mut stack = Command::new(bin("trms"))
+    let stack = Command::new(bin("trms"))
         .args([
             "run",
             "--scenario",
