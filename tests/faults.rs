@@ -1,10 +1,12 @@
 //! Fault injection against a running stack (Setup -> Fault -> Expected recovery -> Invariant):
 //!
-//! - Setup: `stabilize-loe` in realtime for 12 s.
-//! - Faults: SIGKILL of the controller at ~3 s and ~6 s; 150 NaN and 100 out-of-range
-//!   commands from a rogue publisher from ~8 s.
-//! - Expected: the plant reaches its safe state within 3 ticks of each death; the supervisor
-//!   restarts the controller; the loop tracks again (pitch back near level by the end).
+//! - Setup: `stabilize-loe` in realtime for 16 s.
+//! - Faults: SIGKILL of the controller (~2 s and ~4 s), of the observer (~6 s), SIGSTOP of the
+//!   controller for 200 ms (~8 s), SIGKILL of the logger (~10 s), then 150 NaN and 100
+//!   out-of-range commands from a rogue publisher (~11 s).
+//! - Expected: the plant reaches its safe state within 3 ticks of each outage; the supervisor
+//!   restarts each killed service; the logger continues in a new segment; the loop tracks
+//!   again (pitch back near level by the end).
 //! - Invariants: no invalid command applied; every rogue command rejected and counted; the
 //!   logger accounts for every tick (written or missed); nothing left in shared memory.
 
@@ -25,7 +27,7 @@ fn controller_deaths_and_rogue_commands() {
             "--mode",
             "realtime",
             "--duration",
-            "12",
+            "16",
             "--out",
             &r,
             "--json",
@@ -47,11 +49,17 @@ fn controller_deaths_and_rogue_commands() {
             String::from_utf8_lossy(&o.stderr)
         );
     };
-    std::thread::sleep(Duration::from_millis(3000));
-    inject(&["kill", "controller"]);
-    std::thread::sleep(Duration::from_millis(3000));
+    std::thread::sleep(Duration::from_millis(2000));
     inject(&["kill", "controller"]);
     std::thread::sleep(Duration::from_millis(2000));
+    inject(&["kill", "controller"]);
+    std::thread::sleep(Duration::from_millis(2000));
+    inject(&["kill", "observer"]);
+    std::thread::sleep(Duration::from_millis(2000));
+    inject(&["stop", "controller", "--for", "200"]);
+    std::thread::sleep(Duration::from_millis(2000));
+    inject(&["kill", "logger"]);
+    std::thread::sleep(Duration::from_millis(1000));
     inject(&["rogue-command", "nan", "--count", "150"]);
     inject(&["rogue-command", "out-of-range", "--count", "100"]);
     let out = stack.wait_with_output().unwrap();
@@ -59,12 +67,10 @@ fn controller_deaths_and_rogue_commands() {
     let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let f = &s["faults"];
     assert_eq!(f["restarts"]["controller"], 2, "{f}");
-    assert_eq!(
-        f["restarts"]["observer"], 0,
-        "a service that was not faulted crashed: {f}"
-    );
-    assert_eq!(f["restarts"]["logger"], 0, "{f}");
-    assert!(f["safe_state_entries"].as_u64().unwrap() >= 2, "{f}");
+    assert_eq!(f["restarts"]["observer"], 1, "{f}");
+    assert_eq!(f["restarts"]["logger"], 1, "{f}");
+    assert_eq!(f["restarts"]["plant"], 0, "{f}");
+    assert!(f["safe_state_entries"].as_u64().unwrap() >= 4, "{f}");
     assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
     assert_eq!(f["invalid_commands_applied"], 0, "{f}");
     // Nearly every rogue command meets its tick (a few may land while the plant already
@@ -72,22 +78,37 @@ fn controller_deaths_and_rogue_commands() {
     let rejected = f["invalid_commands_rejected"].as_u64().unwrap()
         + f["stale_commands_rejected"].as_u64().unwrap();
     assert!(rejected >= 240, "{f}");
-    // Every tick is written or counted missing.
+    // The logger continued in a second segment; across segments every written tick is unique.
     let cycles = s["cycles"].as_u64().unwrap();
     let l = &s["logger"];
-    assert_eq!(
-        l["received"].as_u64().unwrap() + l["missed"].as_u64().unwrap(),
-        cycles,
-        "{l}"
-    );
+    assert_eq!(l["segments"], 2, "{l}");
+    let mut seqs = Vec::new();
+    for name in ["trajectory.csv", "trajectory.1.csv"] {
+        let text = std::fs::read_to_string(run.join(name)).unwrap();
+        // A row cut short by the kill has fewer fields: skip it, as `trms run` does.
+        seqs.extend(
+            text.lines()
+                .skip(1)
+                .filter(|line| line.split(',').count() == 24)
+                .map(|line| line.split(',').nth(1).unwrap().parse::<u64>().unwrap()),
+        );
+    }
+    let n = seqs.len();
+    seqs.sort_unstable();
+    seqs.dedup();
+    assert_eq!(seqs.len(), n, "a tick was written twice");
+    assert_eq!(n as u64, l["received"].as_u64().unwrap(), "{l}");
+    assert!(seqs.iter().all(|k| *k < cycles));
+    // Every tick is written in some segment or counted missed.
+    assert_eq!(n as u64 + l["missed"].as_u64().unwrap(), cycles, "{l}");
     // Tracking resumed after the last restart: level again at the end of the run.
-    let csv = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    let csv = std::fs::read_to_string(run.join("trajectory.1.csv")).unwrap();
     let mut rd = csv::Reader::from_reader(csv.as_bytes());
     let hdr = rd.headers().unwrap().clone();
     let col = hdr.iter().position(|h| h == "a_v_true").unwrap();
     let tail: Vec<f64> = rd
         .records()
-        .map(|r| r.unwrap()[col].parse::<f64>().unwrap())
+        .filter_map(|r| r.ok()?.get(col)?.parse::<f64>().ok())
         .collect();
     let last = &tail[tail.len().saturating_sub(1000)..];
     let mean = last.iter().map(|x| x.abs()).sum::<f64>() / last.len() as f64;

@@ -29,12 +29,15 @@ struct Args {
 #[derive(Serialize)]
 struct Summary {
     service: &'static str,
+    gap_restarts: u64,
     commands: u64,
     hop_us: LatencySummary,
     controller_compute_us: LatencySummary,
 }
 
 const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
+/// A jump in the input's seq larger than this re-initialises the step functions.
+const GAP_RESTART_TICKS: u64 = 50;
 
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
@@ -77,6 +80,8 @@ fn run() -> i32 {
     let mut commands = 0u64;
     let mut last_input = now_ns();
     let mut done = false;
+    let mut last_seq: Option<u64> = None;
+    let mut gap_restarts = 0u64;
     let mut code = exit::OK;
     while !done && !stopped(&stop) {
         wait_input(
@@ -102,6 +107,13 @@ fn run() -> i32 {
                 done = true;
                 break;
             }
+            // A gap upstream (a restart, a long stall): start again from this sample
+            // (bumpless) instead of integrating across the hole.
+            if last_seq.is_some_and(|l: u64| e.stamp.seq > l + GAP_RESTART_TICKS) {
+                ctl.restart();
+                gap_restarts += 1;
+            }
+            last_seq = Some(e.stamp.seq);
             hop.record(t_rx.saturating_sub(e.stamp.published_ns));
             let t0 = now_ns();
             let (r, c) = ctl.step(e.stamp.seq, &e.estimate());
@@ -126,6 +138,7 @@ fn run() -> i32 {
     }
     let s = Summary {
         service: "controller",
+        gap_restarts,
         commands,
         hop_us: hop.summary(),
         controller_compute_us: compute.summary(),

@@ -31,12 +31,20 @@ struct Args {
 struct Seqs {
     received: u64,
     missed: u64,
+    /// First seq of this segment.
+    first: Option<u64>,
     #[serde(skip)]
     next: u64,
 }
 
 impl Seqs {
     fn see(&mut self, seq: u64) {
+        if self.received == 0 {
+            // A segment starts where its first sample is (the previous segment, or nobody,
+            // accounts for what came before).
+            self.next = seq;
+            self.first = Some(seq);
+        }
         if seq >= self.next {
             self.missed += seq - self.next;
             self.next = seq + 1;
@@ -48,6 +56,8 @@ impl Seqs {
 #[derive(Serialize)]
 struct Summary {
     service: &'static str,
+    /// Segment number (0 first; a restarted logger writes the next one).
+    segment: u32,
     rows: u64,
     measurement: Seqs,
     estimate: Seqs,
@@ -59,6 +69,14 @@ struct Summary {
     /// Raw samples not written to samples.bin because writing failed (full disk, ...).
     binlog_unwritten: u64,
     indices: Indices,
+}
+
+/// `name` for segment 0, `stem.N.ext` after that.
+fn segment(name: &str, n: u32) -> String {
+    match (n, name.rsplit_once('.')) {
+        (0, _) | (_, None) => name.to_string(),
+        (n, Some((stem, ext))) => format!("{stem}.{n}.{ext}"),
+    }
 }
 
 const RING: usize = SUBSCRIBER_BUFFER * 2;
@@ -76,13 +94,15 @@ fn run() -> i32 {
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "logger").unwrap_or_else(|e| fail(exit::IPC, e));
     let inst = &cfg.stack.instance;
-    let (msub, _) = open::<MeasurementV1>(&node, inst, Topic::Measurement)
+    // Measurements last: the plant starts once it sees the measurement subscribers, and by
+    // then the others must exist, or the first commands are lost to the log.
+    let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let (esub, _) = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
-    let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
+    let (msub, _) = open::<MeasurementV1>(&node, inst, Topic::Measurement)
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
@@ -98,14 +118,22 @@ fn run() -> i32 {
             format!("cannot create {}: {e}", dir.display()),
         )
     });
-    let path = dir.join("trajectory.csv");
+    // After a restart the logger continues in a new segment: trajectory.csv, then
+    // trajectory.1.csv, ... (and the same suffix for every other file it writes).
+    let seg = (0..)
+        .find(|n: &u32| {
+            !dir.join(segment("logger.json", *n)).exists()
+                && !dir.join(segment("trajectory.csv", *n)).exists()
+        })
+        .unwrap_or(0);
+    let path = dir.join(segment("trajectory.csv", seg));
     let mut w = csv::Writer::from_path(&path).unwrap_or_else(|e| {
         fail(
             exit::CONFIG,
             format!("cannot write {}: {e}", path.display()),
         )
     });
-    let bin_path = dir.join("samples.bin");
+    let bin_path = dir.join(segment("samples.bin", seg));
     let mut bin = std::io::BufWriter::with_capacity(
         1 << 16,
         std::fs::File::create(&bin_path).unwrap_or_else(|e| {
@@ -129,7 +157,7 @@ fn run() -> i32 {
     };
     // Interval histograms (HdrHistogram interval-log format, one per second of ticks) of the
     // chain latency: command k published minus tick k's scheduled time.
-    let ilog_path = dir.join("chain-intervals.hlog");
+    let ilog_path = dir.join(segment("chain-intervals.hlog", seg));
     let mut ilog_file = std::fs::File::create(&ilog_path).unwrap_or_else(|e| {
         fail(
             exit::CONFIG,
@@ -152,7 +180,7 @@ fn run() -> i32 {
     let mut interval =
         hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("bounds");
     let ticks_per_interval = cfg.core.loop_.rate_hz.round().max(1.0) as u64;
-    let hpath = dir.join("health.csv");
+    let hpath = dir.join(segment("health.csv", seg));
     let mut hcsv = csv::Writer::from_path(&hpath).unwrap_or_else(|e| {
         fail(
             exit::CONFIG,
@@ -253,6 +281,9 @@ fn run() -> i32 {
             if c.stamp.seq == END_OF_RUN {
                 continue;
             }
+            if max_cmd.is_none() {
+                next_row = c.stamp.seq;
+            }
             cs.see(c.stamp.seq);
             frame(&mut bin, Kind::Command, bytes_of(&c));
             max_cmd = Some(max_cmd.map_or(c.stamp.seq, |m: u64| m.max(c.stamp.seq)));
@@ -333,6 +364,7 @@ fn run() -> i32 {
     let _ = hcsv.flush();
     let s = Summary {
         service: "logger",
+        segment: seg,
         rows,
         measurement: ms,
         estimate: es,
@@ -342,7 +374,7 @@ fn run() -> i32 {
         binlog_unwritten: bin_errors,
         indices: acc.finish(),
     };
-    if let Err(e) = write_summary(dir, "logger.json", &s) {
+    if let Err(e) = write_summary(dir, &segment("logger.json", seg), &s) {
         eprintln!("warning: {e}");
     }
     code

@@ -24,6 +24,7 @@ struct Args {
 #[derive(Serialize)]
 struct Summary {
     service: &'static str,
+    gap_restarts: u64,
     estimates: u64,
     without_previous_command: u64,
     hop_us: LatencySummary,
@@ -32,6 +33,8 @@ struct Summary {
 }
 
 const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
+/// A jump in the input's seq larger than this re-initialises the step functions.
+const GAP_RESTART_TICKS: u64 = 50;
 
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
@@ -47,13 +50,15 @@ fn run() -> i32 {
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "observer").unwrap_or_else(|e| fail(exit::IPC, e));
     let inst = &cfg.stack.instance;
+    // Commands before measurements: the plant starts once it sees the measurement
+    // subscriber, and the observer must then already receive delta1 of every command.
+    let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
+        .and_then(|c| c.subscriber(16))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
     let rx = open::<MeasurementV1>(&node, inst, Topic::Measurement)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let (msub, _) = &rx;
-    let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
-        .and_then(|c| c.subscriber(16))
-        .unwrap_or_else(|e| fail(exit::IPC, e));
     let (epub, enot) = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
@@ -71,6 +76,8 @@ fn run() -> i32 {
     let mut last_cmd: Option<CommandV1> = None;
     let mut last_input = now_ns();
     let mut done = false;
+    let mut last_seq: Option<u64> = None;
+    let mut gap_restarts = 0u64;
     let mut code = exit::OK;
     while !done && !stopped(&stop) {
         wait_input(
@@ -96,6 +103,13 @@ fn run() -> i32 {
                 done = true;
                 break;
             }
+            // A gap upstream (a restart, a long stall): start again from this sample
+            // (bumpless) instead of integrating across the hole.
+            if last_seq.is_some_and(|l: u64| m.stamp.seq > l + GAP_RESTART_TICKS) {
+                obs.restart();
+                gap_restarts += 1;
+            }
+            last_seq = Some(m.stamp.seq);
             hop.record(t_rx.saturating_sub(m.stamp.published_ns));
             while let Ok(Some(c)) = csub.receive() {
                 let c = *c.payload();
@@ -134,6 +148,7 @@ fn run() -> i32 {
     }
     let s = Summary {
         service: "observer",
+        gap_restarts,
         estimates,
         without_previous_command: without_cmd,
         hop_us: hop.summary(),

@@ -55,6 +55,11 @@ struct Summary {
     rt: trms_ipc::rt::RtReport,
 }
 
+/// Moves `from` toward `to` by at most `step` per axis.
+fn slew(from: Axes<f64>, to: Axes<f64>, step: f64) -> Axes<f64> {
+    from.zip(to, |a, b| a + (b - a).clamp(-step, step))
+}
+
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
     std::process::exit(run());
@@ -116,6 +121,8 @@ fn run() -> i32 {
     let mut max_detection = 0u32;
     let mut invalid_applied = 0u64;
     let mut in_safe_state = false;
+    let mut recovering = false;
+    let ramp = cfg.stack.safe_ramp_per_s * dt;
     let lockstep = cfg.stack.mode == Mode::Lockstep;
     let timeout = Duration::from_millis(cfg.stack.lockstep_timeout_ms);
     let t0 = now_ns() + 50 * period_ns; // let the subscribers connect
@@ -186,10 +193,20 @@ fn run() -> i32 {
             match pending.take() {
                 Some((c, arrived)) => {
                     e2e.record(arrived.saturating_sub(prev_sched));
-                    applied = Axes::new(c.duty[0], c.duty[1]);
+                    let cmd = Axes::new(c.duty[0], c.duty[1]);
+                    if in_safe_state {
+                        // Fresh valid commands again: leave the safe state through a ramp.
+                        in_safe_state = false;
+                        recovering = true;
+                    }
+                    applied = if recovering {
+                        slew(applied, cmd, ramp)
+                    } else {
+                        cmd
+                    };
+                    recovering = recovering && applied != cmd;
                     applied_n += 1;
                     consecutive_misses = 0;
-                    in_safe_state = false;
                 }
                 None => {
                     missing += 1;
@@ -203,7 +220,8 @@ fn run() -> i32 {
                 max_detection = max_detection.max(consecutive_misses);
             }
             if in_safe_state {
-                applied = Axes::splat(0.0);
+                // Rotors ramped to zero.
+                applied = slew(applied, Axes::splat(0.0), ramp);
             }
         }
         // Defence in depth: whatever happened above, a non-finite or out-of-range duty is

@@ -217,6 +217,12 @@ impl Observer {
         self.initialized = true;
     }
 
+    /// Forgets the state: the next step initialises from its measurement (after a gap in the
+    /// measurements, e.g. when the plant restarted).
+    pub fn restart(&mut self) {
+        self.initialized = false;
+    }
+
     /// The rate estimates alone (Levant differentiators), so a service can time them.
     #[inline]
     pub fn estimate_rates(&mut self, m: &Measurement) -> Axes<f64> {

@@ -98,6 +98,8 @@ pub struct StackSection {
     pub lockstep_timeout_ms: u64,
     /// Consecutive ticks without a valid command before the plant enters its safe state.
     pub max_missed_commands: u32,
+    /// Slew rate of the safe-state ramps (to zero, and back to the commands), duty per s.
+    pub safe_ramp_per_s: f64,
     /// Deadline budgets per stage, us; each histogram counts the samples over its budget.
     pub deadlines_us: Deadlines,
     /// Real-time priority of the loop thread (1-99); 0 keeps SCHED_OTHER.
@@ -123,6 +125,7 @@ impl Default for StackSection {
             spin_us: 50,
             lockstep_timeout_ms: 1000,
             max_missed_commands: 3,
+            safe_ramp_per_s: 2.0,
             deadlines_us: Deadlines::default(),
             rt_priority: 0,
             cpu: -1,
@@ -205,6 +208,12 @@ impl StackConfig {
             return Err(StackConfigError::Invalid(
                 "lockstep_timeout_ms and max_missed_commands must be positive".into(),
             ));
+        }
+        if !(s.safe_ramp_per_s.is_finite() && s.safe_ramp_per_s > 0.0) {
+            return Err(StackConfigError::Invalid(format!(
+                "safe_ramp_per_s: must be positive, got {}",
+                s.safe_ramp_per_s
+            )));
         }
         if s.rt_priority > 99 {
             return Err(StackConfigError::Invalid(format!(

@@ -268,7 +268,57 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     let plant = read_json(&out.join("plant.json"))?;
     let obs = read_json(&out.join("observer.json"))?;
     let ctl = read_json(&out.join("controller.json"))?;
-    let log = read_json(&out.join("logger.json"))?;
+    // The logger writes trajectory.csv, and after each restart a new segment
+    // (trajectory.1.csv, ...); a killed logger leaves its trajectory without a summary. The
+    // run's rows are all segments' rows, in seq order; every other tick counts as missed.
+    let mut rows: Vec<TrajectoryRow> = Vec::new();
+    let mut segments = 0;
+    let mut log = Value::Null;
+    for n in 0.. {
+        let suffix = if n == 0 {
+            String::new()
+        } else {
+            format!(".{n}")
+        };
+        let traj = out.join(format!("trajectory{suffix}.csv"));
+        if !traj.exists() {
+            break;
+        }
+        segments += 1;
+        let mut rd = csv::Reader::from_path(&traj)?;
+        for r in rd.deserialize() {
+            match r {
+                Ok(r) => rows.push(r),
+                Err(_) => break, // a row cut short by a kill
+            }
+        }
+        if let Ok(v) = read_json(&out.join(format!("logger{suffix}.json"))) {
+            log = v;
+        }
+    }
+    rows.sort_by_key(|r| r.seq);
+    let rows_total = rows.len() as u64;
+    let indices = {
+        let c = &cfg.core;
+        let dt = c.loop_.dt();
+        let every = (c.indices.sample_period_s / dt).round() as u64;
+        let mut acc = trms_core::indices::IndexAccumulator::new(
+            dt,
+            every,
+            c.indices.settle_window_s,
+            c.actuator.duty_min,
+            c.actuator.duty_max,
+        );
+        for r in &rows {
+            acc.push(
+                r.seq,
+                trms_core::Axes::new(r.ref_raw_h, r.ref_raw_v),
+                trms_core::Axes::new(r.a_h_true, r.a_v_true),
+                trms_core::Axes::new(r.u_h, r.u_v),
+            );
+        }
+        serde_json::to_value(acc.finish())?
+    };
     let lat = |v: &Value| json!({"p50": v["p50"], "p99": v["p99"], "p999": v["p999"], "max": v["max"], "count": v["count"], "deadline_misses": v["deadline_misses"]});
     let summary = json!({
         "scenario": name.name(),
@@ -277,9 +327,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         "cycles": plant["ticks"],
         "cycles_per_s": plant["ticks"].as_f64().unwrap_or(0.0) / plant["loop_s"].as_f64().unwrap_or(f64::NAN),
         "deadline_misses": plant["e2e_us"]["deadline_misses"],
-        "error_index": log["indices"]["error_index"],
-        "control_index": log["indices"]["control_index"],
-        "chattering": log["indices"]["chattering"],
+        "error_index": indices["error_index"],
+        "control_index": indices["control_index"],
+        "chattering": indices["chattering"],
         "latency_us": {
             "e2e": lat(&plant["e2e_us"]),
             "wake": lat(&plant["wake_late_us"]),
@@ -291,7 +341,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         },
         "plant": {"missing_commands": plant["missing_commands"], "first_missing_seq": plant["first_missing_seq"], "stale_commands": plant["stale_commands"],
                   "invalid_commands": plant["invalid_commands"], "safe_state_entries": plant["safe_state_entries"]},
-        "logger": {"received": log["rows"], "missed": log["incomplete_ticks"],
+        "logger": {"received": rows_total, "missed": plant["ticks"].as_u64().unwrap_or(0).saturating_sub(rows_total), "segments": segments,
                    "measurement": log["measurement"], "estimate": log["estimate"], "command": log["command"]},
         "faults": {
             "safe_state_entries": plant["safe_state_entries"],
@@ -314,9 +364,6 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)? + "\n",
     )?;
-    let rows: Vec<TrajectoryRow> = csv::Reader::from_path(out.join("trajectory.csv"))?
-        .deserialize()
-        .collect::<Result<_, _>>()?;
     simulate_rows_to_plots(
         &out,
         &format!("{} / {} ({mode})", name.name(), law.name()),
