@@ -94,6 +94,9 @@ fn run() -> i32 {
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "logger").unwrap_or_else(|e| fail(exit::IPC, e));
     let inst = &cfg.stack.instance;
+    let (hsub, _) = open::<HealthV1>(&node, inst, Topic::Health)
+        .and_then(|c| c.subscriber(64))
+        .unwrap_or_else(|e| fail(exit::IPC, e));
     // Measurements last: the plant starts once it sees the measurement subscribers, and by
     // then the others must exist, or the first commands are lost to the log.
     let (csub, _) = open::<CommandV1>(&node, inst, Topic::Command)
@@ -108,9 +111,6 @@ fn run() -> i32 {
     let stop = stop_flag();
     let mut health =
         trms_ipc::ports::HealthReporter::new(&node, inst, 4).unwrap_or_else(|e| fail(exit::IPC, e));
-    let (hsub, _) = open::<HealthV1>(&node, inst, Topic::Health)
-        .and_then(|c| c.subscriber(64))
-        .unwrap_or_else(|e| fail(exit::IPC, e));
     let dir = Path::new(&cfg.stack.log_dir);
     std::fs::create_dir_all(dir).unwrap_or_else(|e| {
         fail(

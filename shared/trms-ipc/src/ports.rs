@@ -86,7 +86,9 @@ pub fn open<T: Debug + ZeroCopySend + 'static>(
         .service_builder(&sname)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-        .history_size(0)
+        // Health reports are kept (8 per publisher) for subscribers that join late, such as
+        // a restarted logger; the loop's topics keep none (a late sample is a stale sample).
+        .history_size(if topic == Topic::Health { 8 } else { 0 })
         .enable_safe_overflow(true)
         .max_publishers(4)
         .max_subscribers(16)
