@@ -11,9 +11,10 @@ use std::time::Duration;
 use trms_core::control::LawKind;
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::sim::build_loop;
-use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
-use trms_ipc::ports::{node, open, send, wait_input, Topic};
-use trms_ipc::samples::{CommandV1, EstimateV1, Stamp, END_OF_RUN};
+use trms_ipc::cli::{exit, fail, load, stop_flag, write_report};
+use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::samples::{CommandV1, EstimateV1, Stamp};
+use trms_ipc::stage::run_stage;
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
 
 #[derive(Parser)]
@@ -34,10 +35,6 @@ struct Summary {
     hop_us: LatencySummary,
     controller_compute_us: LatencySummary,
 }
-
-const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
-/// A jump in the input's seq larger than this re-initialises the step functions.
-const GAP_RESTART_TICKS: u64 = 50;
 
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
@@ -64,7 +61,6 @@ fn run() -> i32 {
     let rx = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
-    let (esub, _) = &rx;
     let (cpub, cnot) = open::<CommandV1>(&node, inst, Topic::Command)
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
@@ -78,43 +74,16 @@ fn run() -> i32 {
         Latency::new(d.controller * 1000),
     );
     let mut commands = 0u64;
-    let mut last_input = now_ns();
-    let mut done = false;
-    let mut last_seq: Option<u64> = None;
-    let mut gap_restarts = 0u64;
-    let mut code = exit::OK;
-    while !done && !stopped(&stop) {
-        wait_input(
-            &rx,
-            cfg.stack.wait,
-            cfg.stack.spin_us,
-            Duration::from_millis(100),
-        );
-        let mut any = false;
-        while let Ok(Some(s)) = esub.receive() {
-            any = true;
-            let e = *s.payload();
-            let t_rx = now_ns();
-            if e.stamp.seq == END_OF_RUN {
-                send(
-                    &cpub,
-                    &cnot,
-                    CommandV1 {
-                        stamp: e.stamp,
-                        ..Default::default()
-                    },
-                );
-                done = true;
-                break;
-            }
-            // A gap upstream (a restart, a long stall): start again from this sample
-            // (bumpless) instead of integrating across the hole.
-            if last_seq.is_some_and(|l: u64| e.stamp.seq > l + GAP_RESTART_TICKS) {
+    let end = run_stage(
+        &rx,
+        &cfg.stack,
+        &stop,
+        "estimate",
+        &mut hop,
+        |e: &EstimateV1, after_gap| {
+            if after_gap {
                 ctl.restart();
-                gap_restarts += 1;
             }
-            last_seq = Some(e.stamp.seq);
-            hop.record(t_rx.saturating_sub(e.stamp.published_ns));
             let t0 = now_ns();
             let (r, c) = ctl.step(e.stamp.seq, &e.estimate());
             let dt = now_ns().saturating_sub(t0);
@@ -127,15 +96,19 @@ fn run() -> i32 {
             send(&cpub, &cnot, CommandV1::new(stamp, &c, &r, dt));
             commands += 1;
             health.tick(commands, e.stamp.seq, compute.deadline_misses, 0);
-        }
-        if any {
-            last_input = now_ns();
-        } else if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
-            eprintln!("error: no estimate for {UPSTREAM_TIMEOUT:?}");
-            code = exit::UPSTREAM_TIMEOUT;
-            break;
-        }
-    }
+        },
+        |e| {
+            send(
+                &cpub,
+                &cnot,
+                CommandV1 {
+                    stamp: e.stamp,
+                    ..Default::default()
+                },
+            );
+        },
+    );
+    let (code, gap_restarts) = (end.code, end.gap_restarts);
     let s = Summary {
         service: "controller",
         gap_restarts,

@@ -10,9 +10,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 use trms_core::observer::Observer;
 use trms_core::Axes;
-use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
-use trms_ipc::ports::{node, open, send, wait_input, Topic};
-use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, Stamp, END_OF_RUN};
+use trms_ipc::cli::{exit, fail, load, stop_flag, write_report};
+use trms_ipc::ports::{node, open, send, Topic};
+use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, Stamp};
+use trms_ipc::stage::run_stage;
 use trms_ipc::timing::{now_ns, Latency, LatencySummary};
 
 #[derive(Parser)]
@@ -31,10 +32,6 @@ struct Summary {
     observer_compute_us: LatencySummary,
     levant_compute_us: LatencySummary,
 }
-
-const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
-/// A jump in the input's seq larger than this re-initialises the step functions.
-const GAP_RESTART_TICKS: u64 = 50;
 
 fn main() {
     // The ports and the node drop at the end of `run`, which removes their shared memory.
@@ -58,7 +55,6 @@ fn run() -> i32 {
     let rx = open::<MeasurementV1>(&node, inst, Topic::Measurement)
         .and_then(|c| c.subscriber(16))
         .unwrap_or_else(|e| fail(exit::IPC, e));
-    let (msub, _) = &rx;
     let (epub, enot) = open::<EstimateV1>(&node, inst, Topic::Estimate)
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
@@ -74,43 +70,16 @@ fn run() -> i32 {
     );
     let (mut estimates, mut without_cmd) = (0u64, 0u64);
     let mut last_cmd: Option<CommandV1> = None;
-    let mut last_input = now_ns();
-    let mut done = false;
-    let mut last_seq: Option<u64> = None;
-    let mut gap_restarts = 0u64;
-    let mut code = exit::OK;
-    while !done && !stopped(&stop) {
-        wait_input(
-            &rx,
-            cfg.stack.wait,
-            cfg.stack.spin_us,
-            Duration::from_millis(100),
-        );
-        let mut any = false;
-        while let Ok(Some(s)) = msub.receive() {
-            any = true;
-            let m = *s.payload();
-            let t_rx = now_ns();
-            if m.stamp.seq == END_OF_RUN {
-                send(
-                    &epub,
-                    &enot,
-                    EstimateV1 {
-                        stamp: m.stamp,
-                        ..Default::default()
-                    },
-                );
-                done = true;
-                break;
-            }
-            // A gap upstream (a restart, a long stall): start again from this sample
-            // (bumpless) instead of integrating across the hole.
-            if last_seq.is_some_and(|l: u64| m.stamp.seq > l + GAP_RESTART_TICKS) {
+    let end = run_stage(
+        &rx,
+        &cfg.stack,
+        &stop,
+        "measurement",
+        &mut hop,
+        |m: &MeasurementV1, after_gap| {
+            if after_gap {
                 obs.restart();
-                gap_restarts += 1;
             }
-            last_seq = Some(m.stamp.seq);
-            hop.record(t_rx.saturating_sub(m.stamp.published_ns));
             while let Ok(Some(c)) = csub.receive() {
                 let c = *c.payload();
                 if last_cmd.is_none_or(|l| c.stamp.seq > l.stamp.seq) {
@@ -137,15 +106,19 @@ fn run() -> i32 {
             send(&epub, &enot, EstimateV1::new(stamp, &e, dt, levant_ns));
             estimates += 1;
             health.tick(estimates, k, compute.deadline_misses, without_cmd);
-        }
-        if any {
-            last_input = now_ns();
-        } else if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
-            eprintln!("error: no measurement for {UPSTREAM_TIMEOUT:?}");
-            code = exit::UPSTREAM_TIMEOUT;
-            break;
-        }
-    }
+        },
+        |m| {
+            send(
+                &epub,
+                &enot,
+                EstimateV1 {
+                    stamp: m.stamp,
+                    ..Default::default()
+                },
+            );
+        },
+    );
+    let (code, gap_restarts) = (end.code, end.gap_restarts);
     let s = Summary {
         service: "observer",
         gap_restarts,

@@ -13,4 +13,5 @@ pub mod ports;
 pub mod rt;
 pub mod samples;
 pub mod stack;
+pub mod stage;
 pub mod timing;

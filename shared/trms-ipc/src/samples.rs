@@ -207,3 +207,19 @@ const _: () = {
     assert!(std::mem::size_of::<EstimateV1>() < 512);
     assert!(std::mem::size_of::<CommandV1>() < 512);
 };
+
+impl crate::stage::Stamped for MeasurementV1 {
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+}
+impl crate::stage::Stamped for EstimateV1 {
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+}
+impl crate::stage::Stamped for CommandV1 {
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+}
