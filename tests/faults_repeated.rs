@@ -1,0 +1,120 @@
+//! Repeated faults (Setup -> Fault -> Expected recovery -> Invariant), each in one realtime run:
+//!
+//! - SIGKILL of the controller 10 times at irregular instants: the plant is in its safe state
+//!   within 3 ticks every time, the supervisor restarts the controller every time, nothing
+//!   invalid is applied, the observer and logger never crash.
+//! - A CPU hog on both cores for 2 s: the loop degrades (misses) but nothing crashes and
+//!   nothing invalid is applied.
+//! - Malformed configurations: every service refuses to start with one line and exit 2.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use trms_system_tests::{bin, Scratch};
+
+fn start(dir: &Scratch, seconds: &str) -> (std::process::Child, String) {
+    let r = dir.path("run").to_str().unwrap().to_string();
+    let c = Command::new(bin("trms"))
+        .args([
+            "run",
+            "--scenario",
+            "stabilize-loe",
+            "--mode",
+            "realtime",
+            "--duration",
+            seconds,
+            "--out",
+            &r,
+            "--json",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    (c, r)
+}
+
+fn inject(r: &str, args: &[&str]) {
+    let mut cmd = Command::new(bin("trms"));
+    cmd.arg("inject").args(args);
+    if args[0] != "hog" {
+        cmd.args(["--run", r]);
+    }
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.success(),
+        "inject {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn finish(c: std::process::Child) -> serde_json::Value {
+    let out = c.wait_with_output().unwrap();
+    assert!(out.status.success(), "the run failed");
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn ten_controller_kills() {
+    let dir = Scratch::new("kill10");
+    let (c, r) = start(&dir, "15");
+    // Irregular instants (ms between kills), so the kills land on arbitrary ticks.
+    for wait in [1500, 1130, 970, 1210, 1050, 890, 1170, 1010, 1290, 930] {
+        std::thread::sleep(Duration::from_millis(wait));
+        inject(&r, &["kill", "controller"]);
+    }
+    let s = finish(c);
+    let f = &s["faults"];
+    assert_eq!(f["restarts"]["controller"], 10, "{f}");
+    assert_eq!(f["restarts"]["observer"], 0, "{f}");
+    assert_eq!(f["restarts"]["logger"], 0, "{f}");
+    assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
+    assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
+    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+}
+
+#[test]
+fn cpu_hog_on_both_cores() {
+    let dir = Scratch::new("hog");
+    let (c, r) = start(&dir, "6");
+    std::thread::sleep(Duration::from_millis(2000));
+    inject(&r, &["hog", "--cpus", "2", "--for", "2000"]);
+    let s = finish(c);
+    let f = &s["faults"];
+    for svc in ["observer", "controller", "logger"] {
+        assert_eq!(f["restarts"][svc], 0, "{svc} crashed under load: {f}");
+    }
+    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    assert_eq!(s["cycles"], 6001);
+}
+
+#[test]
+fn services_refuse_malformed_configs() {
+    let dir = Scratch::new("badcfg");
+    for (text, needle) in [
+        ("[stack]\nmode = \"warp\"\n", "warp"),
+        ("[stack]\ninstance = \"a b\"\n", "instance"),
+        ("[plant]\nm_mr = -1\n", "m_mr"),
+        ("[stack.deadlines_us]\ne2e = 0\n", "deadlines_us"),
+        ("not toml at all [", "bad config"),
+    ] {
+        let p = dir.path("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        for (svc, extra) in [
+            ("trms-plant", &["--scenario", "sine"][..]),
+            ("trms-observer", &[][..]),
+            ("trms-controller", &["--scenario", "sine"][..]),
+            ("trms-logger", &[][..]),
+        ] {
+            let o = Command::new(bin(svc))
+                .args(["--config", p.to_str().unwrap()])
+                .args(extra)
+                .stdin(Stdio::null())
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{svc} on {text:?}: {err}");
+            assert_eq!(err.trim().lines().count(), 1, "{svc}: {err}");
+            assert!(err.contains(needle), "{svc} on {text:?}: {err}");
+        }
+    }
+}
