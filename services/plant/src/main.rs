@@ -34,6 +34,17 @@ struct Args {
     duration: Option<f64>,
 }
 
+/// One stay in the safe state.
+#[derive(Serialize, Clone, Copy)]
+struct Episode {
+    /// Tick of the last valid command before the outage, and of the safe-state entry.
+    last_valid_tick: u64,
+    entry_tick: u64,
+    detection_ticks: u32,
+    /// First tick with a fresh valid command again (None: the run ended in the safe state).
+    exit_tick: Option<u64>,
+}
+
 #[derive(Serialize)]
 struct Summary {
     service: &'static str,
@@ -49,6 +60,7 @@ struct Summary {
     invalid_commands: u64,
     safe_state_entries: u64,
     max_detection_ticks: u32,
+    episodes: Vec<Episode>,
     invalid_commands_applied: u64,
     wake_late_us: LatencySummary,
     e2e_us: LatencySummary,
@@ -119,6 +131,8 @@ fn run() -> i32 {
     let mut consecutive_misses = 0u32;
     // Ticks from the last valid command to the safe state, worst case over the run.
     let mut max_detection = 0u32;
+    // Safe-state episodes, for the fault report (pre-allocated: nothing allocates in the loop).
+    let mut episodes: Vec<Episode> = Vec::with_capacity(1024);
     let mut invalid_applied = 0u64;
     let mut in_safe_state = false;
     let mut recovering = false;
@@ -198,6 +212,9 @@ fn run() -> i32 {
                         // Fresh valid commands again: leave the safe state through a ramp.
                         in_safe_state = false;
                         recovering = true;
+                        if let Some(e) = episodes.last_mut() {
+                            e.exit_tick = Some(k);
+                        }
                     }
                     applied = if recovering {
                         slew(applied, cmd, ramp)
@@ -218,6 +235,14 @@ fn run() -> i32 {
                 in_safe_state = true;
                 safe_entries += 1;
                 max_detection = max_detection.max(consecutive_misses);
+                if episodes.len() < episodes.capacity() {
+                    episodes.push(Episode {
+                        entry_tick: k,
+                        last_valid_tick: k - u64::from(consecutive_misses),
+                        detection_ticks: consecutive_misses,
+                        exit_tick: None,
+                    });
+                }
             }
             if in_safe_state {
                 // Rotors ramped to zero.
@@ -265,6 +290,7 @@ fn run() -> i32 {
         invalid_commands: invalid,
         safe_state_entries: safe_entries,
         max_detection_ticks: max_detection,
+        episodes,
         invalid_commands_applied: invalid_applied,
         wake_late_us: wake.summary(),
         e2e_us: e2e.summary(),

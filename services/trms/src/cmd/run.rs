@@ -319,6 +319,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         }
         serde_json::to_value(acc.finish())?
     };
+    let report = fault_report(&plant, &rows, cfg.core.loop_.dt());
+    std::fs::write(out.join("faults.md"), &report.markdown)?;
     let lat = |v: &Value| json!({"p50": v["p50"], "p99": v["p99"], "p999": v["p999"], "max": v["max"], "count": v["count"], "deadline_misses": v["deadline_misses"]});
     let summary = json!({
         "scenario": name.name(),
@@ -356,6 +358,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                 "logger": restarts.get("logger").map_or(0, Vec::len),
             },
             "events": events,
+            "episodes": report.episodes,
+            "detection_ticks": report.detection,
+            "recovery_s": report.recovery,
         },
         "wall_s": start.elapsed().as_secs_f64(),
         "run_dir": out,
@@ -428,4 +433,74 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         println!("  wrote {}", out.display());
     }
     Ok(())
+}
+
+struct FaultReport {
+    markdown: String,
+    episodes: usize,
+    detection: Value,
+    recovery: Value,
+}
+
+/// Per safe-state episode: how fast it was detected, how long it lasted, and how long the
+/// loop took after it to bring the error back inside the band it held in the second before
+/// the fault (plus 0.02 rad).
+fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
+    let eps = plant["episodes"].as_array().cloned().unwrap_or_default();
+    let at = |k: u64| {
+        rows.binary_search_by_key(&k, |r| r.seq)
+            .ok()
+            .map(|i| &rows[i])
+    };
+    let err = |r: &TrajectoryRow| {
+        (r.ref_raw_h - r.a_h_true)
+            .abs()
+            .max((r.ref_raw_v - r.a_v_true).abs())
+    };
+    let ticks_per_s = (1.0 / dt).round() as u64;
+    let mut md = String::from("# Fault report\n\n| # | last valid tick | detection [ticks] | safe state [ticks] | recovery [s] |\n|---|---|---|---|---|\n");
+    let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let mut unrecovered = 0;
+    for (n, e) in eps.iter().enumerate() {
+        let last = e["last_valid_tick"].as_u64().unwrap_or(0);
+        let d = e["detection_ticks"].as_u64().unwrap_or(0);
+        det.push(d);
+        let exit = e["exit_tick"].as_u64();
+        let band = (last.saturating_sub(ticks_per_s)..last)
+            .filter_map(at)
+            .map(err)
+            .fold(0.0, f64::max)
+            + 0.02;
+        let recovery = exit.and_then(|x| {
+            (x..x + 30 * ticks_per_s)
+                .find(|k| at(*k).is_some_and(|r| err(r) <= band))
+                .map(|k| (k - x) as f64 * dt)
+        });
+        match recovery {
+            Some(r) => rec.push(r),
+            None => unrecovered += 1,
+        }
+        let safe = exit.map_or("to the end".to_string(), |x| {
+            (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
+        });
+        let r = recovery.map_or("not within 30 s".to_string(), |r| format!("{r:.3}"));
+        md += &format!("| {} | {last} | {d} | {safe} | {r} |\n", n + 1);
+    }
+    det.sort_unstable();
+    rec.sort_by(f64::total_cmp);
+    let pct = |v: &[f64], p: f64| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v[((v.len() - 1) as f64 * p).round() as usize]
+        }
+    };
+    let detf: Vec<f64> = det.iter().map(|d| *d as f64).collect();
+    md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery: p50 {:.3} s, max {:.3} s, {} episode(s) not recovered.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered);
+    FaultReport {
+        markdown: md,
+        episodes: eps.len(),
+        detection: json!({"p50": pct(&detf, 0.5), "max": pct(&detf, 1.0)}),
+        recovery: json!({"p50": pct(&rec, 0.5), "max": pct(&rec, 1.0), "unrecovered": unrecovered}),
+    }
 }
