@@ -12,7 +12,7 @@
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, Scratch};
+use trms_system_tests::{bin, run_prefix, shm_entries, Scratch};
 
 #[test]
 fn controller_deaths_and_rogue_commands() {
@@ -120,18 +120,5 @@ fn controller_deaths_and_rogue_commands() {
         "mean |pitch| over the last second {mean}; plant: {}",
         s["plant"]
     );
-    let prefix = std::fs::read_to_string(run.join("stack.toml"))
-        .unwrap()
-        .lines()
-        .find_map(|l| {
-            l.strip_prefix("iceoryx_prefix = ")
-                .map(|p| p.trim_matches('"').to_string())
-        })
-        .unwrap();
-    let left: Vec<_> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-        .collect();
-    assert!(left.is_empty(), "{left:?}");
+    assert_eq!(shm_entries(&run_prefix(&run)), Vec::<String>::new());
 }

@@ -3,7 +3,7 @@
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use trms_system_tests::{bin, Scratch};
+use trms_system_tests::{bin, shm_entries, Scratch};
 
 struct Kill(Vec<Child>);
 impl Drop for Kill {
@@ -91,10 +91,5 @@ fn sigterm_stops_the_stack_cleanly() {
         ice.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
     }
     trms_ipc::ports::remove_run_leftovers(&ice);
-    let left: Vec<_> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-        .collect();
-    assert!(left.is_empty(), "{left:?}");
+    assert_eq!(shm_entries(&prefix), Vec::<String>::new());
 }

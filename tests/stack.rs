@@ -1,29 +1,10 @@
 //! The four-process stack over iceoryx2, end to end: the shared-memory loop must reproduce the
 //! in-process simulation bit for bit, and leave nothing behind in shared memory.
 
-use trms_system_tests::{trms, Scratch};
+use trms_system_tests::{run_prefix, shm_entries, trms, Scratch};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn shm_entries(prefix: &str) -> Vec<String> {
-    let mut v = Vec::new();
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2/nodes",
-    ] {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            v.extend(
-                rd.flatten()
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .filter(|n| n.starts_with(prefix)),
-            );
-        }
-    }
-    v
 }
 
 /// Runs `trms run` and the same scenario with `trms sim`; returns (run summary, run csv, sim csv).
@@ -166,13 +147,7 @@ fn a_run_leaves_nothing_in_shared_memory() {
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let cfg = std::fs::read_to_string(out.join("stack.toml")).unwrap();
-    let prefix = cfg
-        .lines()
-        .find_map(|l| l.strip_prefix("iceoryx_prefix = "))
-        .unwrap()
-        .trim_matches('"')
-        .to_string();
+    let prefix = run_prefix(&out);
     assert!(prefix.starts_with("trms"), "{prefix}");
     assert_eq!(shm_entries(&prefix), Vec::<String>::new());
 }

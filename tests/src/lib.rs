@@ -53,3 +53,36 @@ impl Drop for Scratch {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// Names of shared-memory and iceoryx2 entries that carry `prefix` (a run's own prefix):
+/// empty once a run cleaned up after itself.
+pub fn shm_entries(prefix: &str) -> Vec<String> {
+    let mut v = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2/nodes",
+    ] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            v.extend(
+                rd.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(prefix)),
+            );
+        }
+    }
+    v
+}
+
+/// The iceoryx2 prefix `trms run` chose for the run in `run_dir` (from its `stack.toml`).
+pub fn run_prefix(run_dir: &std::path::Path) -> String {
+    std::fs::read_to_string(run_dir.join("stack.toml"))
+        .expect("stack.toml of the run")
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("iceoryx_prefix = ")
+                .map(|p| p.trim_matches('"').to_string())
+        })
+        .expect("iceoryx_prefix in stack.toml")
+}
