@@ -9,7 +9,6 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
 use trms_core::control::LawKind;
-use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::sim::build_loop;
 use trms_ipc::cli::{exit, fail, load, stop_flag, write_report};
 use trms_ipc::ports::{node, open, send, Topic};
@@ -44,16 +43,11 @@ fn main() {
 fn run() -> i32 {
     let a = Args::parse();
     let cfg = load(&a.config).unwrap_or_else(|e| fail(exit::CONFIG, e));
-    let name: ScenarioName = a
-        .scenario
-        .parse()
-        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
     let law: LawKind = a
         .controller
         .parse()
         .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
-    let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
-    let sc = Scenario::new(name, &model);
+    let (sc, _) = trms_ipc::cli::scenario(&cfg, &a.scenario);
     let (_, mut ctl) = build_loop(&cfg.core, &sc, law).unwrap_or_else(|e| fail(exit::CONFIG, e));
     let ice = cfg.iceoryx().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let node = node(&ice, "controller").unwrap_or_else(|e| fail(exit::IPC, e));

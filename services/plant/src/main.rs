@@ -15,7 +15,6 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
 use trms_core::plant::{Plant, Sensor};
-use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::Axes;
 use trms_ipc::cli::{exit, fail, load, stop_flag, stopped, write_report};
 use trms_ipc::ports::{node, open, send, Topic};
@@ -80,12 +79,7 @@ fn main() {
 fn run() -> i32 {
     let a = Args::parse();
     let cfg = load(&a.config).unwrap_or_else(|e| fail(exit::CONFIG, e));
-    let name: ScenarioName = a
-        .scenario
-        .parse()
-        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
-    let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
-    let sc = Scenario::new(name, &model);
+    let (sc, model) = trms_ipc::cli::scenario(&cfg, &a.scenario);
     let dt = cfg.core.loop_.dt();
     let period_ns = (dt * 1e9).round() as u64;
     let last = (a.duration.unwrap_or(sc.duration_s) / dt).round() as u64;

@@ -88,9 +88,7 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> anyh
                 chart.draw_series(LineSeries::new(pts, style)).map_err(e)?
             };
             let c = s.color;
-            anno.label(s.name.as_str()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-            });
+            anno.label(s.name.as_str()).legend(legend_line(c));
         }
         chart
             .configure_series_labels()
@@ -104,6 +102,11 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> anyh
     root.present()
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
+}
+
+/// The legend's sample of a line series: a short stroke in its colour.
+fn legend_line(c: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
 }
 
 const REF: RGBColor = RGBColor(20, 20, 20);
@@ -271,7 +274,7 @@ pub fn latency(
             .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
             .map_err(e)?
             .label(name.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            .legend(legend_line(c));
     }
     chart
         .configure_series_labels()

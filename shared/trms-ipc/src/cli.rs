@@ -75,3 +75,16 @@ pub fn write_report(
         }
     }
 }
+
+/// The scenario named on a service's command line, on the configured model; a bad name or
+/// parameter set ends the service with one line and exit code 2.
+pub fn scenario(
+    cfg: &StackConfig,
+    name: &str,
+) -> (trms_core::scenario::Scenario, trms_core::model::Model) {
+    let n: trms_core::scenario::ScenarioName = name
+        .parse()
+        .unwrap_or_else(|e: String| fail(exit::CONFIG, e));
+    let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
+    (trms_core::scenario::Scenario::new(n, &model), model)
+}
