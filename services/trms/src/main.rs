@@ -29,6 +29,8 @@ enum Command {
     Run(cmd::run::RunArgs),
     /// Break a running stack on purpose: kill, stop, rogue commands, CPU hog.
     Inject(cmd::inject::InjectArgs),
+    /// Latency benchmarks: the loop over iceoryx2, Unix sockets or UDP, each waiting strategy.
+    Bench(cmd::bench::BenchArgs),
     /// Read a run's binary sample log (samples.bin), also after a crash.
     Log(cmd::log::LogArgs),
     /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
@@ -45,6 +47,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => cmd::sim::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Log(a) => cmd::log::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
         Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),

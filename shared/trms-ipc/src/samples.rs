@@ -3,6 +3,7 @@
 //! version in its iceoryx2 type name, so that services built from different versions refuse
 //! to connect instead of misreading each other's bytes.
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 use trms_core::control::Command;
 use trms_core::model::RateState;
@@ -15,7 +16,7 @@ use trms_core::Axes;
 pub const END_OF_RUN: u64 = u64::MAX;
 
 /// Timing header common to all samples.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct Stamp {
     /// Tick index k.
@@ -34,7 +35,7 @@ fn x(a: [f64; 2]) -> Axes<f64> {
 }
 
 /// What the plant reports at tick k.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("trms::MeasurementV1")]
 pub struct MeasurementV1 {
@@ -83,7 +84,7 @@ impl MeasurementV1 {
 }
 
 /// What the observer concludes from measurement k.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("trms::EstimateV1")]
 pub struct EstimateV1 {
@@ -131,7 +132,7 @@ impl EstimateV1 {
 }
 
 /// The controller's command k (applied at tick k+1).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("trms::CommandV1")]
 pub struct CommandV1 {
@@ -182,7 +183,7 @@ impl CommandV1 {
 }
 
 /// A service's periodic health report (once a second): is it alive, and is it keeping up.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("trms::HealthV1")]
 pub struct HealthV1 {

@@ -130,3 +130,59 @@ impl Latency {
         f.flush()
     }
 }
+
+impl Latency {
+    /// The histogram in HdrHistogram's V2 binary format (what other HdrHistogram tools read),
+    /// so that a process can hand its whole distribution to another one, not just percentiles.
+    pub fn to_v2_bytes(&self) -> Vec<u8> {
+        use hdrhistogram::serialization::{Serializer, V2Serializer};
+        let mut out = Vec::new();
+        // Serializing into a Vec cannot fail for a histogram built by `new`.
+        let _ = V2Serializer::new().serialize(&self.h, &mut out);
+        out
+    }
+    /// The inverse of [`Latency::to_v2_bytes`], with the counters the histogram does not hold.
+    pub fn from_v2_bytes(
+        bytes: &[u8],
+        deadline_ns: u64,
+        deadline_misses: u64,
+        out_of_range: u64,
+    ) -> Result<Self, String> {
+        use hdrhistogram::serialization::Deserializer;
+        let h: Histogram<u64> = Deserializer::new()
+            .deserialize(&mut std::io::Cursor::new(bytes))
+            .map_err(|e| format!("histogram: {e:?}"))?;
+        Ok(Self {
+            h,
+            out_of_range,
+            deadline_ns,
+            deadline_misses,
+        })
+    }
+    /// Adds another histogram of the same quantity (e.g. the same hop in two processes).
+    pub fn merge(&mut self, other: &Latency) {
+        let _ = self.h.add(&other.h);
+        self.out_of_range += other.out_of_range;
+        self.deadline_misses += other.deadline_misses;
+    }
+}
+
+#[cfg(test)]
+mod v2_tests {
+    use super::Latency;
+
+    #[test]
+    fn a_histogram_survives_the_v2_round_trip() {
+        let mut l = Latency::new(1000);
+        for v in [10, 20, 30, 5000, 123_456] {
+            l.record(v);
+        }
+        let b = l.to_v2_bytes();
+        let back = Latency::from_v2_bytes(&b, 1000, l.deadline_misses, 0).unwrap();
+        assert_eq!(back.h.len(), 5);
+        assert_eq!(back.summary().p50, l.summary().p50);
+        assert_eq!(back.summary().max, l.summary().max);
+        assert_eq!(back.deadline_misses, 2);
+        assert!(Latency::from_v2_bytes(&b[..b.len() / 2], 1000, 0, 0).is_err());
+    }
+}

@@ -1,0 +1,405 @@
+//! `trms bench loop` and `trms bench matrix`: the loop's latency over iceoryx2, Unix domain
+//! sockets and UDP with each waiting strategy, beside the raw timer of the same minutes.
+//! The measuring is in `trms-bench`; this module is the command line, the plots and the files.
+
+use crate::plot;
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
+use std::path::{Path, PathBuf};
+use trms_bench::driver::{run_loop, Launcher, LoopResult, LoopRun};
+use trms_bench::report::{self, Machine, MatrixReport};
+use trms_bench::spec::{LoopSpec, TransportKind, WaitKind};
+use trms_bench::stages::Role;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchCommand,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// One variant: the three-hop loop (plant -> observer -> controller -> plant) as separate
+    /// processes, then the raw timer for the same duration.
+    Loop(LoopArgs),
+    /// Every variant: transports x waiting strategies x {0, 8} passive subscribers x payloads
+    /// {64 B, 4 KiB, 64 KiB} at 1 kHz, plus 5 kHz for the best variant; one Markdown report.
+    Matrix(MatrixArgs),
+    /// (internal) one stage process of a benchmark run.
+    #[command(hide = true)]
+    Stage(StageArgs),
+}
+
+#[derive(Args)]
+struct LoopArgs {
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    transport: TransportKind,
+    #[arg(long, value_enum, default_value = "block")]
+    wait: WaitKind,
+    /// Loop rate in Hz; 0 runs back-to-back (throughput).
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Seconds of loop (the raw timer then runs as long again).
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// Passive subscriber processes on every topic.
+    #[arg(long, default_value_t = 0)]
+    extra_subscribers: usize,
+    /// Message size in bytes (never below the sample's own size, 128-144 B).
+    #[arg(long, default_value_t = 64)]
+    payload: usize,
+    /// Busy-poll budget of the hybrid strategy, us.
+    #[arg(long, default_value_t = 50)]
+    spin_us: u64,
+    /// Directory for summary.json, the .hgrm files and latency.png
+    /// (default runs/bench-loop-<transport>-<wait>-<pid>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the JSON summary on stdout instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct MatrixArgs {
+    /// Short cells (finishes in under two minutes): a smoke test of the whole matrix, too
+    /// short for trustworthy tails.
+    #[arg(long)]
+    quick: bool,
+    /// Seconds per cell (default 10, or 0.4 with --quick); the raw timer runs as long again.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Report directory (default runs/bench-matrix-<pid>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct StageArgs {
+    #[arg(long)]
+    role: String,
+    #[arg(long)]
+    spec: String,
+}
+
+pub fn run(a: BenchArgs) -> anyhow::Result<()> {
+    match a.what {
+        BenchCommand::Loop(l) => bench_loop(l),
+        BenchCommand::Matrix(m) => matrix(m),
+        BenchCommand::Stage(s) => {
+            let role = Role::parse(&s.role).with_context(|| format!("unknown role {}", s.role))?;
+            let spec: LoopSpec = serde_json::from_str(&s.spec).context("stage spec")?;
+            trms_bench::stages::run(role, &spec).map_err(|e| anyhow::anyhow!("{}: {e}", s.role))
+        }
+    }
+}
+
+fn launcher() -> anyhow::Result<Launcher> {
+    Ok(Launcher {
+        exe: std::env::current_exe().context("own executable path")?,
+        args: vec!["bench".into(), "stage".into()],
+    })
+}
+
+fn spec(
+    transport: TransportKind,
+    wait: WaitKind,
+    rate: f64,
+    duration: f64,
+    subs: usize,
+    payload: usize,
+    spin_us: u64,
+) -> LoopSpec {
+    LoopSpec {
+        transport,
+        wait,
+        rate_hz: rate,
+        duration_s: duration,
+        extra_subscribers: subs,
+        payload_bytes: payload,
+        spin_us,
+        prefix: String::new(),
+        rendezvous: PathBuf::new(),
+    }
+}
+
+fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<(String, Vec<(f64, f64)>)> {
+    names
+        .iter()
+        .map(|(file, label)| {
+            (
+                label.to_string(),
+                plot::read_hgrm(&run_dir.join(format!("{file}.hgrm"))),
+            )
+        })
+        .filter(|(_, p)| !p.is_empty())
+        .collect()
+}
+
+fn bench_loop(a: LoopArgs) -> anyhow::Result<()> {
+    let s = spec(
+        a.transport,
+        a.wait,
+        a.rate,
+        a.duration,
+        a.extra_subscribers,
+        a.payload,
+        a.spin_us,
+    );
+    s.validate()?;
+    let out = a.out.unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/bench-loop-{}-{}-{}",
+            a.transport.name(),
+            a.wait.name(),
+            std::process::id()
+        ))
+    });
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {elapsed}/{duration}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("{} at {} Hz", s.label(), a.rate));
+    let run = run_loop(s.clone(), &launcher()?, &mut |f| {
+        bar.set_position((f * 1000.0) as u64)
+    })?;
+    bar.finish_and_clear();
+    run.write(&out)?;
+    plot::latency(
+        &out.join("latency.png"),
+        &format!(
+            "{} at {} Hz, {} B, {} passive subscribers",
+            s.label(),
+            a.rate,
+            run.result
+                .message_bytes
+                .get("measurement")
+                .copied()
+                .unwrap_or(0),
+            a.extra_subscribers
+        ),
+        &hgrm_series(
+            &out,
+            &[
+                ("e2e", "end-to-end"),
+                ("hop_measurement", "hop measurement"),
+                ("hop_estimate", "hop estimate"),
+                ("hop_command", "hop command"),
+                ("wake", "plant tick lateness"),
+                ("raw_timer", "raw timer lateness"),
+            ],
+        ),
+    )?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&run.result)?);
+    } else {
+        print_loop(&run.result, &out);
+    }
+    Ok(())
+}
+
+fn print_loop(r: &LoopResult, out: &Path) {
+    println!(
+        "{}/{} at {} Hz, {} cycles ({:.0} cycles/s), message {} B, {} passive subscribers",
+        r.transport,
+        r.wait,
+        r.rate,
+        r.cycles,
+        r.cycles_per_s,
+        r.message_bytes.get("measurement").copied().unwrap_or(0),
+        r.extra_subscribers
+    );
+    println!(
+        "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
+        "us", "p50", "p90", "p99", "p99.9", "p99.99", "max", "count"
+    );
+    let row = |n: &str, s: &trms_ipc::timing::LatencySummary| {
+        println!(
+            "{:<22} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>10}",
+            n, s.p50, s.p90, s.p99, s.p999, s.p9999, s.max, s.count
+        )
+    };
+    row("end-to-end", &r.e2e_us);
+    for (k, v) in &r.hop_us {
+        row(&format!("hop {k}"), v);
+    }
+    for (k, v) in &r.send_us {
+        row(&format!("send {k}"), v);
+    }
+    row("plant tick lateness", &r.wake_us);
+    if let Some(t) = &r.raw_timer_us {
+        row("raw timer lateness", t);
+    }
+    println!(
+        "deadline misses: loop {} (late commands {}), raw timer {}; CPU {:.0} % of one core; corrupt {}",
+        r.deadline_misses,
+        r.late_commands,
+        r.raw_timer_deadline_misses
+            .map_or("n/a".to_string(), |m| m.to_string()),
+        100.0 * r.cpu_share,
+        r.corrupt_messages
+    );
+    if r.extra_subscribers > 0 {
+        println!(
+            "fan-out: {} of {} samples delivered to passive subscribers (send drops {}, gaps {})",
+            r.fanout.received, r.fanout.expected, r.fanout.send_dropped, r.fanout.lost
+        );
+    }
+    println!("files: {}", out.display());
+}
+
+const PAYLOADS: [usize; 3] = [64, 4096, 65536];
+const SUBSCRIBERS: [usize; 2] = [0, 8];
+
+fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
+    let dur = a.duration.unwrap_or(if a.quick { 0.4 } else { 10.0 });
+    if !(dur.is_finite() && dur > 0.0) {
+        bail!("--duration must be positive, got {dur}");
+    }
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/bench-matrix-{}", std::process::id())));
+    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+    let mut plan: Vec<LoopSpec> = Vec::new();
+    for &subs in &SUBSCRIBERS {
+        for &p in &PAYLOADS {
+            for t in TransportKind::ALL {
+                for w in WaitKind::ALL {
+                    plan.push(spec(t, w, 1000.0, dur, subs, p, 50));
+                }
+            }
+        }
+    }
+    // + 2 rate cells, chosen once the 1 kHz cells are in.
+    let total = plan.len() + 2;
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:40} [{bar:30}] {pos}/{len} eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let l = launcher()?;
+    let mut cells: Vec<LoopResult> = Vec::new();
+    let one = |s: LoopSpec, cells: &mut Vec<LoopResult>| -> anyhow::Result<()> {
+        bar.set_message(format!(
+            "{} {} B +{} @{} Hz",
+            s.label(),
+            s.payload_bytes,
+            s.extra_subscribers,
+            s.rate_hz
+        ));
+        let dir = out.join("cells").join(format!(
+            "{}-{}-{}B-{}subs-{}Hz",
+            s.transport.name(),
+            s.wait.name(),
+            s.payload_bytes,
+            s.extra_subscribers,
+            s.rate_hz
+        ));
+        let run: LoopRun =
+            run_loop(s, &l, &mut |_| {}).with_context(|| format!("cell {}", dir.display()))?;
+        run.write(&dir)?;
+        cells.push(run.result);
+        bar.inc(1);
+        Ok(())
+    };
+    for s in plan {
+        one(s, &mut cells)?;
+    }
+    let best = report::best_variant(&cells, PAYLOADS[0])
+        .map(|b| (b.transport.clone(), b.wait.clone()))
+        .context("no 1 kHz cells")?;
+    let parse_t = |n: &str| TransportKind::ALL.into_iter().find(|t| t.name() == n);
+    let parse_w = |n: &str| WaitKind::ALL.into_iter().find(|w| w.name() == n);
+    let (bt, bw) = (
+        parse_t(&best.0).context("transport")?,
+        parse_w(&best.1).context("wait")?,
+    );
+    one(spec(bt, bw, 5000.0, dur, 0, PAYLOADS[0], 50), &mut cells)?;
+    if (bt, bw) != (TransportKind::Iceoryx2, WaitKind::Block) {
+        one(
+            spec(
+                TransportKind::Iceoryx2,
+                WaitKind::Block,
+                5000.0,
+                dur,
+                0,
+                PAYLOADS[0],
+                50,
+            ),
+            &mut cells,
+        )?;
+    } else {
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    // Plots: one per (payload, subscribers), e2e of every variant.
+    let mut plots = Vec::new();
+    for &subs in &SUBSCRIBERS {
+        for &p in &PAYLOADS {
+            let mut series = Vec::new();
+            for c in cells
+                .iter()
+                .filter(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
+            {
+                let dir = out.join("cells").join(format!(
+                    "{}-{}-{}B-{}subs-{}Hz",
+                    c.transport, c.wait, c.payload_bytes, c.extra_subscribers, c.rate
+                ));
+                series.push((
+                    format!("{}/{}", c.transport, c.wait),
+                    plot::read_hgrm(&dir.join("e2e.hgrm")),
+                ));
+            }
+            if let Some(t) = cells
+                .iter()
+                .find(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
+            {
+                let dir = out.join("cells").join(format!(
+                    "{}-{}-{}B-{}subs-{}Hz",
+                    t.transport, t.wait, t.payload_bytes, t.extra_subscribers, t.rate
+                ));
+                series.push((
+                    "raw timer".into(),
+                    plot::read_hgrm(&dir.join("raw_timer.hgrm")),
+                ));
+            }
+            let file = format!("e2e-{p}B-{subs}subs.png");
+            plot::latency(
+                &out.join(&file),
+                &format!("end-to-end at 1 kHz, {p} B payload, {subs} passive subscribers"),
+                &series,
+            )?;
+            plots.push((format!("{p} B, {subs} passive subscribers"), file));
+        }
+    }
+    let machine = Machine::here();
+    let micro = report::criterion_results(Path::new("target/criterion"));
+    let command = format!(
+        "trms bench matrix{} --duration {dur}",
+        if a.quick { " --quick" } else { "" }
+    );
+    let md = report::matrix_markdown(&MatrixReport {
+        machine: &machine,
+        command: &command,
+        cell_duration_s: dur,
+        cells: &cells,
+        plots: &plots,
+        micro: &micro,
+        payloads: &PAYLOADS,
+        subscribers: &SUBSCRIBERS,
+    });
+    std::fs::write(out.join("report.md"), &md)?;
+    std::fs::write(
+        out.join("results.json"),
+        serde_json::to_string_pretty(&serde_json::json!({"machine": machine, "cells": cells}))?
+            + "\n",
+    )?;
+    println!(
+        "{} cells; report: {}",
+        cells.len(),
+        out.join("report.md").display()
+    );
+    Ok(())
+}
