@@ -36,6 +36,10 @@ pub enum BenchError {
     Timeout(String, Duration),
     #[error("results: {0}")]
     Results(String),
+    #[error(
+        "interrupted (SIGINT/SIGTERM); the run's processes were stopped and its files removed"
+    )]
+    Interrupted,
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
@@ -48,6 +52,9 @@ fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
 pub struct Launcher {
     pub exe: PathBuf,
     pub args: Vec<String>,
+    /// Set by SIGINT/SIGTERM ([`trms_ipc::cli::stop_flag`]): the run stops, cleans up, and
+    /// returns [`BenchError::Interrupted`].
+    pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// Passive-subscriber delivery over the whole run.
@@ -129,6 +136,7 @@ impl LoopRun {
 /// The children of a run: killed and reaped on drop; the run's files removed.
 struct Run {
     kids: Vec<(String, Child)>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     rendezvous: PathBuf,
     prefix: String,
 }
@@ -214,6 +222,9 @@ impl Run {
             if t0.elapsed() > timeout {
                 return Err(BenchError::Timeout(role.to_string(), timeout));
             }
+            if self.stop.load(Ordering::Relaxed) {
+                return Err(BenchError::Interrupted);
+            }
             progress();
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -235,8 +246,12 @@ pub fn run_loop(
     spec.prefix = format!("trmsb{pid}x{n}_");
     let _ = std::fs::remove_dir_all(&spec.rendezvous);
     std::fs::create_dir_all(&spec.rendezvous).map_err(io("rendezvous directory"))?;
+    if launcher.stop.load(Ordering::Relaxed) {
+        return Err(BenchError::Interrupted);
+    }
     let mut run = Run {
         kids: Vec::new(),
+        stop: launcher.stop.clone(),
         rendezvous: spec.rendezvous.clone(),
         prefix: spec.prefix.clone(),
     };

@@ -109,6 +109,7 @@ fn run() -> i32 {
         .and_then(|c| c.subscriber(SUBSCRIBER_BUFFER))
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
+    let mut hb = trms_ipc::notify::Heartbeat::start();
     let mut health =
         trms_ipc::ports::HealthReporter::new(&node, inst, 4).unwrap_or_else(|e| fail(exit::IPC, e));
     let dir = Path::new(&cfg.stack.log_dir);
@@ -226,10 +227,12 @@ fn run() -> i32 {
     }
     let mut next_row = 0u64;
     let mut max_cmd: Option<u64> = None;
+    hb.ready("ports up, logging");
     while !stopped(&stop) {
         // Poll instead of waking on every event: a wake-up per tick would take CPU from the loop
         // on a 2-core machine; the subscriber buffers hold a second of samples.
         std::thread::sleep(POLL);
+        hb.progress();
         let mut any = false;
         while let Ok(Some(s)) = msub.receive() {
             any = true;
@@ -359,6 +362,7 @@ fn run() -> i32 {
             break;
         }
     }
+    hb.stopping();
     let _ = w.flush();
     let _ = bin.flush();
     let _ = hcsv.flush();

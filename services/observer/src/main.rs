@@ -59,9 +59,12 @@ fn run() -> i32 {
         .and_then(|c| c.publisher())
         .unwrap_or_else(|e| fail(exit::IPC, e));
     let stop = stop_flag();
+    // Before the real-time setup: the watchdog thread must not inherit SCHED_FIFO.
+    let mut hb = trms_ipc::notify::Heartbeat::start();
     let mut health =
         trms_ipc::ports::HealthReporter::new(&node, inst, 2).unwrap_or_else(|e| fail(exit::IPC, e));
     let _rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
+    hb.ready("ports up, waiting for input");
     let d = cfg.stack.deadlines_us;
     let (mut hop, mut compute, mut levant) = (
         Latency::new(d.hop * 1000),
@@ -73,7 +76,10 @@ fn run() -> i32 {
     let end = run_stage(
         &rx,
         &cfg.stack,
-        &stop,
+        trms_ipc::stage::Lifecycle {
+            stop: &stop,
+            heartbeat: &hb,
+        },
         "measurement",
         &mut hop,
         |m: &MeasurementV1, after_gap| {
@@ -119,6 +125,7 @@ fn run() -> i32 {
         },
     );
     let (code, gap_restarts) = (end.code, end.gap_restarts);
+    hb.stopping();
     let s = Summary {
         service: "observer",
         gap_restarts,

@@ -97,8 +97,13 @@ fn run() -> i32 {
         mch.pubsub.dynamic_config().number_of_subscribers() >= cfg.stack.wait_for_subscribers
             && cch.pubsub.dynamic_config().number_of_publishers() >= 1
     };
+    // Ready once the ports exist (systemd starts the other services after this), then wait
+    // for them. The watchdog thread starts here, before the real-time setup below.
+    let mut hb = trms_ipc::notify::Heartbeat::start();
+    hb.ready("ports up, waiting for the loop to be wired");
     let give_up = now_ns() + 10_000_000_000;
     while !wired() && now_ns() < give_up {
+        hb.alive();
         std::thread::sleep(Duration::from_millis(5));
     }
     if !wired() {
@@ -261,7 +266,9 @@ fn run() -> i32 {
         prev_sched = sched;
         ticks += 1;
         health.tick(ticks, k, e2e.deadline_misses, missing);
+        hb.progress();
     }
+    hb.stopping();
     let loop_s = (now_ns().saturating_sub(loop_start)) as f64 / 1e9;
     // End of run (or stop): rotors off, then tell everyone downstream.
     let end = Stamp {

@@ -38,7 +38,41 @@ enum Command {
     /// Tune a controller's gains on the configured model (coordinate search).
     Tune(cmd::tune::TuneArgs),
     /// Print the default configuration as TOML (a starting point for your own).
-    Config,
+    Config(ConfigArgs),
+}
+
+#[derive(clap::Args)]
+struct ConfigArgs {
+    /// The whole stack configuration (the run configuration plus `[stack]`), as the services
+    /// read it.
+    #[arg(long, conflicts_with = "iceoryx2")]
+    stack: bool,
+    /// iceoryx2's own configuration file (for `[stack] iceoryx_config`), with this root path.
+    #[arg(long, value_name = "ROOT_PATH")]
+    iceoryx2: Option<String>,
+}
+
+fn print_config(a: &ConfigArgs) -> anyhow::Result<()> {
+    if let Some(root) = &a.iceoryx2 {
+        use iceoryx2::prelude::{Path, SemanticString};
+        let mut c = iceoryx2::config::Config::default();
+        let p =
+            Path::new(root.as_bytes()).map_err(|e| anyhow::anyhow!("root path `{root}`: {e:?}"))?;
+        c.global.set_root_path(&p);
+        print!("{}", toml::to_string(&c)?);
+    } else if a.stack {
+        print!(
+            "{}",
+            trms_ipc::stack::StackConfig {
+                stack: Default::default(),
+                core: Default::default(),
+            }
+            .to_toml_string()
+        );
+    } else {
+        print!("{}", trms_core::config::Config::default().to_toml_string());
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -51,10 +85,7 @@ fn main() -> ExitCode {
         Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
-        Command::Config => {
-            print!("{}", trms_core::config::Config::default().to_toml_string());
-            Ok(())
-        }
+        Command::Config(a) => print_config(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

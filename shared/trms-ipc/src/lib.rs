@@ -5,10 +5,12 @@
 //!   publish-subscribe service together with its paired event service, so QoS always matches;
 //! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`);
 //! - [`timing`]: absolute-time ticks, the monotonic clock, latency histograms;
-//! - [`rt`]: real-time setup of the loop thread (priority, memory locking, timer slack).
+//! - [`rt`]: real-time setup of the loop thread (priority, memory locking, timer slack);
+//! - [`notify`]: systemd readiness and a watchdog that only pings while the loop progresses.
 
 pub mod binlog;
 pub mod cli;
+pub mod notify;
 pub mod ports;
 pub mod rt;
 pub mod samples;

@@ -87,8 +87,12 @@ pub struct StackSection {
     pub instance: String,
     /// iceoryx2 file prefix (isolation between runs and deployments).
     pub iceoryx_prefix: String,
-    /// iceoryx2 root path (empty: iceoryx2's default).
+    /// iceoryx2 root path (empty: the one of `iceoryx_config`, else iceoryx2's default).
     pub iceoryx_root: String,
+    /// An iceoryx2 configuration file (iceoryx2's own TOML format) to start from; empty:
+    /// iceoryx2's built-in defaults. `iceoryx_prefix` and a non-empty `iceoryx_root` override
+    /// its prefix and root path, so the stack's isolation never depends on that file.
+    pub iceoryx_config: String,
     pub mode: Mode,
     /// Waiting strategy of the observer and controller.
     pub wait: Wait,
@@ -120,6 +124,7 @@ impl Default for StackSection {
             instance: "trms".into(),
             iceoryx_prefix: "trms_".into(),
             iceoryx_root: String::new(),
+            iceoryx_config: String::new(),
             mode: Mode::Realtime,
             wait: Wait::Block,
             spin_us: 50,
@@ -221,13 +226,23 @@ impl StackConfig {
                 s.rt_priority
             )));
         }
+        // A named iceoryx2 file must exist and parse now, not when the first service starts.
+        self.iceoryx()?;
         Ok(())
     }
 
     /// The iceoryx2 configuration of this stack: its own prefix (and root path).
     pub fn iceoryx(&self) -> Result<iceoryx2::config::Config, StackConfigError> {
-        use iceoryx2::prelude::{FileName, Path, SemanticString};
-        let mut c = iceoryx2::config::Config::default();
+        use iceoryx2::prelude::{FileName, FilePath, Path, SemanticString};
+        let mut c = if self.stack.iceoryx_config.is_empty() {
+            iceoryx2::config::Config::default()
+        } else {
+            let f = &self.stack.iceoryx_config;
+            let fp = FilePath::new(f.as_bytes())
+                .map_err(|e| StackConfigError::Invalid(format!("iceoryx_config `{f}`: {e:?}")))?;
+            iceoryx2::config::Config::from_file(&fp)
+                .map_err(|e| StackConfigError::Invalid(format!("iceoryx_config `{f}`: {e:?}")))?
+        };
         c.global.prefix = FileName::new(self.stack.iceoryx_prefix.as_bytes())
             .map_err(|e| StackConfigError::Invalid(format!("iceoryx_prefix: {e:?}")))?;
         if !self.stack.iceoryx_root.is_empty() {

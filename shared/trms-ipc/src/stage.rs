@@ -29,12 +29,18 @@ pub struct StageEnd {
     pub gap_restarts: u64,
 }
 
+/// How a stage is told to stop (SIGINT/SIGTERM) and tells its supervisor it is alive.
+pub struct Lifecycle<'a> {
+    pub stop: &'a AtomicBool,
+    pub heartbeat: &'a crate::notify::Heartbeat,
+}
+
 /// Runs the stage until the end of the run. `on_sample(sample, after_gap)` handles one
 /// input; `on_end(marker)` forwards the end-of-run marker downstream.
 pub fn run_stage<T: Debug + ZeroCopySend + Copy + Stamped + 'static>(
     rx: &Rx<T>,
     stack: &StackSection,
-    stop: &AtomicBool,
+    life: Lifecycle<'_>,
     input: &str,
     hop: &mut Latency,
     mut on_sample: impl FnMut(&T, bool),
@@ -43,8 +49,10 @@ pub fn run_stage<T: Debug + ZeroCopySend + Copy + Stamped + 'static>(
     let mut last_input = now_ns();
     let mut last_seq: Option<u64> = None;
     let mut gap_restarts = 0;
+    let (stop, hb) = (life.stop, life.heartbeat);
     while !stopped(stop) {
         wait_input(rx, stack.wait, stack.spin_us, Duration::from_millis(100));
+        hb.alive();
         let mut any = false;
         while let Ok(Some(s)) = rx.0.receive() {
             any = true;
@@ -65,6 +73,7 @@ pub fn run_stage<T: Debug + ZeroCopySend + Copy + Stamped + 'static>(
             last_seq = Some(st.seq);
             hop.record(t_rx.saturating_sub(st.published_ns));
             on_sample(&x, gap);
+            hb.progress();
         }
         if any {
             last_input = now_ns();

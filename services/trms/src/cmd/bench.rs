@@ -98,6 +98,7 @@ fn launcher() -> anyhow::Result<Launcher> {
     Ok(Launcher {
         exe: std::env::current_exe().context("own executable path")?,
         args: vec!["bench".into(), "stage".into()],
+        stop: trms_ipc::cli::stop_flag(),
     })
 }
 
