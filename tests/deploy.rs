@@ -283,6 +283,23 @@ fn shipped_configuration_loads_and_puts_iceoryx2_under_run() {
     let ice = cfg.iceoryx().expect("iceoryx2 config");
     assert!(ice.global.root_path().to_string().starts_with("/run/trms/"));
     assert_eq!(ice.global.prefix.to_string(), cfg.stack.iceoryx_prefix);
+    // Every key of the defaults is spelled out in the shipped file (it is the lab's reference).
+    let defaults = trms_ipc::stack::StackConfig {
+        stack: Default::default(),
+        core: Default::default(),
+    }
+    .to_toml_string();
+    let shipped = std::fs::read_to_string(etc.join("stack.toml")).unwrap();
+    for l in defaults.lines() {
+        if let Some((k, _)) = l.split_once(" = ") {
+            assert!(
+                shipped.lines().any(|s| s.starts_with(&format!("{k} = "))),
+                "deploy/etc/trms/stack.toml lacks `{k}` (regenerate from `trms config --stack`)"
+            );
+        } else if l.starts_with('[') {
+            assert!(shipped.lines().any(|s| s == l), "section {l} missing");
+        }
+    }
     let env = std::fs::read_to_string(etc.join("trms.env")).unwrap();
     for k in ["TRMS_SCENARIO", "TRMS_CONTROLLER", "TRMS_DURATION"] {
         assert!(env.contains(&format!("{k}=")), "{k}");

@@ -70,6 +70,21 @@ fn ten_controller_kills() {
     assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
     assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
     assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    // Tracking resumed within 1 s of each restart (error back inside the band it held in the
+    // second before the kill), for every kill after the initial transient (the beam rises
+    // from its rest pitch to level in the first ~4 s; a kill during that climb has no steady
+    // band to return to: measured 3.2 s once).
+    let eps = f["per_episode"].as_array().expect("per_episode");
+    let mut judged = 0;
+    for e in eps {
+        if e["last_valid_tick"].as_u64().unwrap() < 5_000 {
+            continue;
+        }
+        judged += 1;
+        let r = e["recovery_s"].as_f64();
+        assert!(r.is_some_and(|r| r <= 1.0), "recovery {r:?} after {e}");
+    }
+    assert!(judged >= 5, "{eps:?}");
 }
 
 #[test]

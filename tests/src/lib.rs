@@ -86,3 +86,41 @@ pub fn run_prefix(run_dir: &std::path::Path) -> String {
         })
         .expect("iceoryx_prefix in stack.toml")
 }
+
+/// A `trms run` (or any process) that is stopped when the test ends, pass or fail: SIGTERM
+/// first (so `trms run` stops its services and cleans up), SIGKILL after 10 s.
+pub struct Guard(pub Option<std::process::Child>);
+
+impl Guard {
+    /// Waits for the process to end and returns its output.
+    pub fn finish(mut self) -> Output {
+        self.0
+            .take()
+            .expect("running")
+            .wait_with_output()
+            .expect("wait")
+    }
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, |c| c.id())
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGTERM,
+            );
+            let t0 = std::time::Instant::now();
+            while t0.elapsed() < std::time::Duration::from_secs(10) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

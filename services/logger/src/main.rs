@@ -68,10 +68,54 @@ struct Summary {
     health_reports: u64,
     /// Raw samples not written to samples.bin because writing failed (full disk, ...).
     binlog_unwritten: u64,
+    /// Trajectory rows assembled but not written (the file could not be created or written).
+    rows_unwritten: u64,
     indices: Indices,
 }
 
 /// `name` for segment 0, `stem.N.ext` after that.
+/// The disk budget shared by the logger's files (`[stack] log_quota_mb`): a write that does
+/// not fit fails with `StorageFull`, exactly as on a full disk.
+struct Quota<W> {
+    inner: W,
+    left: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl<W: Write> Write for Quota<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if buf.len() as u64 > self.left.get() {
+            return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+        }
+        let n = self.inner.write(buf)?;
+        self.left.set(self.left.get() - n as u64);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Opens an output file; on failure (full disk, read-only mount, ...) warns once and hands
+/// back a sink, so the logger keeps draining and counting instead of dying.
+fn open_out(path: &Path, quota: &std::rc::Rc<std::cell::Cell<u64>>) -> (Box<dyn Write>, bool) {
+    match std::fs::File::create(path) {
+        Ok(f) => (
+            Box::new(Quota {
+                inner: f,
+                left: quota.clone(),
+            }),
+            true,
+        ),
+        Err(e) => {
+            eprintln!(
+                "warning: cannot create {}: {e}; its rows are counted, not written",
+                path.display()
+            );
+            (Box::new(std::io::sink()), false)
+        }
+    }
+}
+
 fn segment(name: &str, n: u32) -> String {
     match (n, name.rsplit_once('.')) {
         (0, _) | (_, None) => name.to_string(),
@@ -127,25 +171,21 @@ fn run() -> i32 {
                 && !dir.join(segment("trajectory.csv", *n)).exists()
         })
         .unwrap_or(0);
+    // Every output tolerates a full or failing disk: a file that cannot be created or
+    // written is reported once and its rows are counted, never retried on the loop's time.
+    let quota = std::rc::Rc::new(std::cell::Cell::new(if cfg.stack.log_quota_mb > 0.0 {
+        (cfg.stack.log_quota_mb * 1e6) as u64
+    } else {
+        u64::MAX
+    }));
     let path = dir.join(segment("trajectory.csv", seg));
-    let mut w = csv::Writer::from_path(&path).unwrap_or_else(|e| {
-        fail(
-            exit::CONFIG,
-            format!("cannot write {}: {e}", path.display()),
-        )
-    });
+    let (traj_file, traj_ok) = open_out(&path, &quota);
+    let mut w = csv::Writer::from_writer(traj_file);
     let bin_path = dir.join(segment("samples.bin", seg));
-    let mut bin = std::io::BufWriter::with_capacity(
-        1 << 16,
-        std::fs::File::create(&bin_path).unwrap_or_else(|e| {
-            fail(
-                exit::CONFIG,
-                format!("cannot write {}: {e}", bin_path.display()),
-            )
-        }),
-    );
-    let mut bin_errors = 0u64;
-    let mut frame = |bin: &mut std::io::BufWriter<std::fs::File>, kind: Kind, b: &[u8]| {
+    let (bin_file, bin_ok) = open_out(&bin_path, &quota);
+    let mut bin = std::io::BufWriter::with_capacity(1 << 16, bin_file);
+    let mut bin_errors = u64::from(!bin_ok);
+    let mut frame = |bin: &mut std::io::BufWriter<Box<dyn Write>>, kind: Kind, b: &[u8]| {
         if bin_errors == 0 && write_frame(bin, kind, b).is_err() {
             eprintln!(
                 "warning: cannot write {}; raw samples are no longer logged",
@@ -159,12 +199,7 @@ fn run() -> i32 {
     // Interval histograms (HdrHistogram interval-log format, one per second of ticks) of the
     // chain latency: command k published minus tick k's scheduled time.
     let ilog_path = dir.join(segment("chain-intervals.hlog", seg));
-    let mut ilog_file = std::fs::File::create(&ilog_path).unwrap_or_else(|e| {
-        fail(
-            exit::CONFIG,
-            format!("cannot write {}: {e}", ilog_path.display()),
-        )
-    });
+    let (mut ilog_file, _) = open_out(&ilog_path, &quota);
     let mut ser = hdrhistogram::serialization::V2Serializer::new();
     let base = std::time::SystemTime::now();
     let mut ilog = hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder::new()
@@ -172,22 +207,13 @@ fn run() -> i32 {
         .with_base_time(base)
         .with_start_time(base)
         .begin_log_with(&mut ilog_file, &mut ser)
-        .unwrap_or_else(|e| {
-            fail(
-                exit::CONFIG,
-                format!("cannot write {}: {e:?}", ilog_path.display()),
-            )
-        });
+        .map_err(|e| eprintln!("warning: cannot write {}: {e:?}", ilog_path.display()))
+        .ok();
     let mut interval =
         hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("bounds");
     let ticks_per_interval = cfg.core.loop_.rate_hz.round().max(1.0) as u64;
     let hpath = dir.join(segment("health.csv", seg));
-    let mut hcsv = csv::Writer::from_path(&hpath).unwrap_or_else(|e| {
-        fail(
-            exit::CONFIG,
-            format!("cannot write {}: {e}", hpath.display()),
-        )
-    });
+    let mut hcsv = csv::Writer::from_writer(open_out(&hpath, &quota).0);
     let _ = hcsv.write_record([
         "published_ns",
         "service",
@@ -219,7 +245,8 @@ fn run() -> i32 {
     let (mut rows, mut incomplete) = (0u64, 0u64);
     let mut ended = false;
     let mut last_input = now_ns();
-    let mut write_failed = false;
+    let mut write_failed = !traj_ok;
+    let mut rows_unwritten = 0u64;
     let mut code = exit::OK;
     let mut cmds = vec![CommandV1::default(); RING];
     for c in cmds.iter_mut() {
@@ -332,12 +359,14 @@ fn run() -> i32 {
             );
             if (k + 1).is_multiple_of(ticks_per_interval) {
                 let start = Duration::from_secs_f64((k + 1 - ticks_per_interval) as f64 * dt);
-                let _ = ilog.write_histogram(
-                    &interval,
-                    start,
-                    Duration::from_secs(1),
-                    hdrhistogram::serialization::interval_log::Tag::new("chain"),
-                );
+                let _ = ilog.as_mut().map(|l| {
+                    l.write_histogram(
+                        &interval,
+                        start,
+                        Duration::from_secs(1),
+                        hdrhistogram::serialization::interval_log::Tag::new("chain"),
+                    )
+                });
                 interval.reset();
             }
             if !write_failed && w.serialize(TrajectoryRow::from(&rec)).is_err() {
@@ -348,6 +377,7 @@ fn run() -> i32 {
                 );
                 write_failed = true;
             }
+            rows_unwritten += u64::from(write_failed);
             rows += 1;
             next_row += 1;
         }
@@ -376,6 +406,7 @@ fn run() -> i32 {
         incomplete_ticks: incomplete,
         health_reports,
         binlog_unwritten: bin_errors,
+        rows_unwritten,
         indices: acc.finish(),
     };
     if let Err(e) = write_summary(dir, &segment("logger.json", seg), &s) {

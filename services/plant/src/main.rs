@@ -6,9 +6,15 @@
 //! its safe state (rotors off) — samples the plant, and publishes Measurement k. The
 //! simulated rig is the backend here; a hardware backend replaces `Plant` + `Sensor`.
 //!
+//! Restarted after a crash (SIGKILL, a fault), it resumes the run from its checkpoint
+//! (see [`checkpoint`]) instead of starting the scenario again.
+//!
 //! Exit codes: 0 run complete or stopped by SIGINT/SIGTERM (rotors commanded to zero first),
 //! 2 bad configuration, 3 iceoryx2 failure.
 
+mod checkpoint;
+
+use checkpoint::{Counters, Resumed};
 use clap::Parser;
 use iceoryx2::prelude::PortFactory;
 use serde::Serialize;
@@ -64,6 +70,9 @@ struct Summary {
     wake_late_us: LatencySummary,
     e2e_us: LatencySummary,
     rt: trms_ipc::rt::RtReport,
+    /// Restarts of the plant during this run, oldest first (the counters above include the
+    /// ticks of the earlier processes up to their last checkpoint).
+    resumes: Vec<Resumed>,
 }
 
 /// Moves `from` toward `to` by at most `step` per axis.
@@ -110,6 +119,45 @@ fn run() -> i32 {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }
     let stop = stop_flag();
+    let lockstep = cfg.stack.mode == Mode::Lockstep;
+    // Resume or start: the schedule, the first tick, the state and the counters so far.
+    let resume = if lockstep {
+        None
+    } else {
+        checkpoint::load(&cfg.stack.log_dir, inst, period_ns, now_ns())
+    };
+    let (t0, first, x0, base, mut resumes) = match &resume {
+        Some(c) => {
+            // The first tick at least 50 periods from now, on the run's own schedule.
+            let due = now_ns() + 50 * period_ns;
+            let k1 = due
+                .saturating_sub(c.t0_ns)
+                .div_ceil(period_ns)
+                .max(c.next_k);
+            (c.t0_ns, k1, c.state(), c.counters, c.resumes.clone())
+        }
+        None => (
+            now_ns() + 50 * period_ns,
+            0,
+            sc.x0,
+            Counters::default(),
+            Vec::new(),
+        ),
+    };
+    if let Some(c) = &resume {
+        resumes.push(Resumed {
+            from_tick: c.next_k,
+            at_tick: first,
+        });
+        eprintln!(
+            "resuming at tick {first} from the checkpoint of tick {} (rotors off in between)",
+            c.next_k
+        );
+    }
+    // Before the real-time setup: the checkpoint thread stays SCHED_OTHER.
+    let ckpt = (!lockstep).then(|| {
+        checkpoint::Writer::start(&cfg.stack.log_dir, inst, t0, period_ns, resumes.clone())
+    });
     let mut health =
         trms_ipc::ports::HealthReporter::new(&node, inst, 1).unwrap_or_else(|e| fail(exit::IPC, e));
     let rt = trms_ipc::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
@@ -117,30 +165,38 @@ fn run() -> i32 {
     let faults = sc.faults.overlay(&cfg.core.faults);
     let mut plant = Plant::new(
         model,
-        &sc.x0,
+        &x0,
         faults,
         dt / f64::from(cfg.core.loop_.plant_substeps),
     );
+    if let Some(c) = &resume {
+        // The outage: the beam moves on with the rotors off (the drive's output watchdog).
+        plant.advance(Axes::splat(0.0), (first - c.next_k) as f64 * dt);
+    }
     let mut sensor = Sensor::new(cfg.core.sensor);
     let mut wake = Latency::new(cfg.stack.deadlines_us.wake * 1000);
     let mut e2e = Latency::new(cfg.stack.deadlines_us.e2e * 1000);
-    let (mut applied_n, mut missing, mut stale, mut invalid, mut safe_entries) =
-        (0u64, 0u64, 0u64, 0u64, 0u64);
+    let (mut applied_n, mut missing, mut stale, mut invalid, mut safe_entries) = (
+        base.applied,
+        base.missing,
+        base.stale,
+        base.invalid,
+        base.safe_entries,
+    );
     let mut applied = Axes::splat(0.0);
     let mut consecutive_misses = 0u32;
     // Ticks from the last valid command to the safe state, worst case over the run.
-    let mut max_detection = 0u32;
+    let mut max_detection = base.max_detection as u32;
     // Safe-state episodes, for the fault report (pre-allocated: nothing allocates in the loop).
     let mut episodes: Vec<Episode> = Vec::with_capacity(1024);
-    let mut invalid_applied = 0u64;
-    let mut in_safe_state = false;
+    let mut invalid_applied = base.invalid_applied;
+    // A resumed plant starts with the rotors off, and leaves that only through the ramp.
+    let mut in_safe_state = resume.is_some();
     let mut recovering = false;
     let ramp = cfg.stack.safe_ramp_per_s * dt;
-    let lockstep = cfg.stack.mode == Mode::Lockstep;
     let timeout = Duration::from_millis(cfg.stack.lockstep_timeout_ms);
-    let t0 = now_ns() + 50 * period_ns; // let the subscribers connect
-    let mut prev_sched = t0;
-    let mut ticks = 0;
+    let mut prev_sched = t0 + first * period_ns;
+    let mut ticks = base.ticks;
     let loop_start = now_ns();
     // Command k-1 with its arrival time, collected while waiting for tick k.
     let mut pending: Option<(CommandV1, u64)> = None;
@@ -164,7 +220,7 @@ fn run() -> i32 {
                 }
             }
         };
-    for k in 0..=last {
+    for k in first..=last {
         if stopped(&stop) {
             break;
         }
@@ -173,7 +229,7 @@ fn run() -> i32 {
         if lockstep {
             // The next tick as soon as command k-1 is here (or the timeout passed).
             let give_up = now_ns() + timeout.as_nanos() as u64;
-            if k > 0 {
+            if k > first {
                 drain(k - 1, &mut pending, &mut stale, &mut invalid);
                 while pending.is_none() && now_ns() < give_up && !stopped(&stop) {
                     let _ = clis.timed_wait(|_| {}, Duration::from_millis(5));
@@ -185,7 +241,7 @@ fn run() -> i32 {
             sched = t0 + k * period_ns;
             // Between ticks, wait on the command event so arrivals are time-stamped when they
             // happen; then sleep to the tick on absolute time.
-            if k > 0 {
+            if k > first {
                 loop {
                     drain(k - 1, &mut pending, &mut stale, &mut invalid);
                     let left = sched.saturating_sub(now_ns());
@@ -198,11 +254,11 @@ fn run() -> i32 {
             sleep_until(sched);
             late = now_ns().saturating_sub(sched);
             wake.record(late);
-            if k > 0 {
+            if k > first {
                 drain(k - 1, &mut pending, &mut stale, &mut invalid);
             }
         }
-        if k > 0 {
+        if k > first {
             match pending.take() {
                 Some((c, arrived)) => {
                     e2e.record(arrived.saturating_sub(prev_sched));
@@ -265,10 +321,27 @@ fn run() -> i32 {
         plant.advance(applied, dt);
         prev_sched = sched;
         ticks += 1;
+        if let Some(c) = &ckpt {
+            let counters = Counters {
+                ticks,
+                applied: applied_n,
+                missing,
+                stale,
+                invalid,
+                safe_entries,
+                max_detection: u64::from(max_detection),
+                invalid_applied,
+            };
+            c.publish(k + 1, &plant.state(), &counters, now_ns());
+        }
         health.tick(ticks, k, e2e.deadline_misses, missing);
         hb.progress();
     }
     hb.stopping();
+    // A clean end (complete or SIGTERM): the next start is a new run.
+    if let Some(c) = ckpt {
+        c.finish();
+    }
     let loop_s = (now_ns().saturating_sub(loop_start)) as f64 / 1e9;
     // End of run (or stop): rotors off, then tell everyone downstream.
     let end = Stamp {
@@ -296,6 +369,7 @@ fn run() -> i32 {
         wake_late_us: wake.summary(),
         e2e_us: e2e.summary(),
         rt,
+        resumes,
     };
     write_report(
         &cfg.stack.log_dir,

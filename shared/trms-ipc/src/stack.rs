@@ -112,6 +112,9 @@ pub struct StackSection {
     pub cpu: i32,
     /// Directory of the run's logs.
     pub log_dir: String,
+    /// Disk budget of the logger's data files, MB (0: unlimited). Past it, writes fail as
+    /// on a full disk: the logger counts what it could not write and never slows the loop.
+    pub log_quota_mb: f64,
     pub supervision: Supervision,
     /// The plant starts ticking once this many subscribers read measurements (observer and
     /// logger: 2), or after 10 s with a warning.
@@ -130,11 +133,15 @@ impl Default for StackSection {
             spin_us: 50,
             lockstep_timeout_ms: 1000,
             max_missed_commands: 3,
-            safe_ramp_per_s: 2.0,
+            // 2 duty/s was measured to delay recovery after a controller restart by up to
+            // 1.5-3.2 s in 1 of ~14 episodes (the beam falls while the duty climbs back);
+            // 5 duty/s gave 0 s in all 33 episodes of three 10-kill runs (2026-12-13).
+            safe_ramp_per_s: 5.0,
             deadlines_us: Deadlines::default(),
             rt_priority: 0,
             cpu: -1,
             log_dir: "runs/stack".into(),
+            log_quota_mb: 0.0,
             supervision: Supervision::default(),
             wait_for_subscribers: 2,
         }
@@ -224,6 +231,12 @@ impl StackConfig {
             return Err(StackConfigError::Invalid(format!(
                 "rt_priority: {} is above 99",
                 s.rt_priority
+            )));
+        }
+        if !(s.log_quota_mb.is_finite() && s.log_quota_mb >= 0.0) {
+            return Err(StackConfigError::Invalid(format!(
+                "log_quota_mb: {} must be 0 (unlimited) or positive",
+                s.log_quota_mb
             )));
         }
         // A named iceoryx2 file must exist and parse now, not when the first service starts.

@@ -187,52 +187,56 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             }
             + 30.0,
     );
-    // Supervise: while the plant runs, a service that dies is restarted by the policy of
-    // `[stack.supervision]` (the same limits the systemd units apply); the plant ends the run.
+    // Supervise: a service that dies is restarted by the policy of `[stack.supervision]`
+    // (the same limits the systemd units apply). A restarted plant resumes the run from its
+    // checkpoint (realtime mode); the plant's clean exit ends the run.
     let sup = cfg.stack.supervision;
-    let mut restarts: std::collections::BTreeMap<&str, Vec<Instant>> = Default::default();
+    let mut recent: std::collections::BTreeMap<&str, Vec<Instant>> = Default::default();
+    let mut restarts: std::collections::BTreeMap<&str, usize> = Default::default();
     let mut events = Vec::new();
     let plant_idx = kids.0.len() - 1;
     let mut codes: Vec<(&str, Option<i32>)> = Vec::new();
     let mut finished = vec![false; plant_idx];
-    loop {
+    'run: loop {
         if start.elapsed() > limit {
             bail!("the run did not finish within {limit:?}; all services stopped");
         }
-        if let Some(st) = kids.0[plant_idx].1.try_wait()? {
-            codes.push(("plant", st.code()));
-            break;
-        }
-        for i in 0..plant_idx {
+        for i in 0..kids.0.len() {
             let svc = kids.0[i].0;
-            if finished[i] {
+            if i < plant_idx && finished[i] {
                 continue;
             }
-            if let Some(st) = kids.0[i].1.try_wait()? {
-                if st.success() {
-                    // A clean exit: it saw the plant's end-of-run marker.
-                    finished[i] = true;
-                    codes.push((svc, st.code()));
-                    continue;
+            let Some(st) = kids.0[i].1.try_wait()? else {
+                continue;
+            };
+            if st.success() || (i == plant_idx && cfg.stack.mode == Mode::Lockstep) {
+                // A clean exit: the plant ended the run, or a stage saw its end-of-run marker.
+                // (A lockstep plant that dies ends the run too: it has no clock to resume on.)
+                codes.push((svc, st.code()));
+                if i == plant_idx {
+                    break 'run;
                 }
-                let times = restarts.entry(svc).or_default();
-                times.retain(|t| t.elapsed() < Duration::from_secs(sup.window_s));
-                if times.len() as u32 >= sup.max_restarts {
-                    bail!(
-                        "{svc} died ({st}) and exceeded {} restarts in {} s; all services stopped",
-                        sup.max_restarts,
-                        sup.window_s
-                    );
-                }
-                std::thread::sleep(Duration::from_millis(sup.backoff_ms));
-                let (_, bin, args) = &specs[i];
-                let args: Vec<&str> = args.iter().map(String::as_str).collect();
-                kids.0[i].1 = spawn(bin, &args)?;
-                times.push(Instant::now());
-                events.push(json!({"service": svc, "exit": st.to_string(), "at_s": start.elapsed().as_secs_f64()}));
-                bar.println(format!("restarted {svc} ({st})"));
-                write_pids(&out, &kids)?;
+                finished[i] = true;
+                continue;
             }
+            let times = recent.entry(svc).or_default();
+            times.retain(|t| t.elapsed() < Duration::from_secs(sup.window_s));
+            if times.len() as u32 >= sup.max_restarts {
+                bail!(
+                    "{svc} died ({st}) and exceeded {} restarts in {} s; all services stopped",
+                    sup.max_restarts,
+                    sup.window_s
+                );
+            }
+            std::thread::sleep(Duration::from_millis(sup.backoff_ms));
+            let (_, bin, args) = &specs[i];
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            kids.0[i].1 = spawn(bin, &args)?;
+            times.push(Instant::now());
+            *restarts.entry(svc).or_default() += 1;
+            events.push(json!({"service": svc, "exit": st.to_string(), "at_s": start.elapsed().as_secs_f64()}));
+            bar.println(format!("restarted {svc} ({st})"));
+            write_pids(&out, &kids)?;
         }
         bar.tick();
         std::thread::sleep(Duration::from_millis(10));
@@ -344,7 +348,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         "plant": {"missing_commands": plant["missing_commands"], "first_missing_seq": plant["first_missing_seq"], "stale_commands": plant["stale_commands"],
                   "invalid_commands": plant["invalid_commands"], "safe_state_entries": plant["safe_state_entries"]},
         "logger": {"received": rows_total, "missed": plant["ticks"].as_u64().unwrap_or(0).saturating_sub(rows_total), "segments": segments,
-                   "measurement": log["measurement"], "estimate": log["estimate"], "command": log["command"]},
+                   "measurement": log["measurement"], "estimate": log["estimate"], "command": log["command"],
+                   "rows_unwritten": log["rows_unwritten"], "binlog_unwritten": log["binlog_unwritten"]},
         "faults": {
             "safe_state_entries": plant["safe_state_entries"],
             "max_detection_ticks": plant["max_detection_ticks"],
@@ -352,15 +357,17 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             "stale_commands_rejected": plant["stale_commands"],
             "invalid_commands_applied": plant["invalid_commands_applied"],
             "restarts": {
-                "plant": 0,
-                "observer": restarts.get("observer").map_or(0, Vec::len),
-                "controller": restarts.get("controller").map_or(0, Vec::len),
-                "logger": restarts.get("logger").map_or(0, Vec::len),
+                "plant": restarts.get("plant").copied().unwrap_or(0),
+                "observer": restarts.get("observer").copied().unwrap_or(0),
+                "controller": restarts.get("controller").copied().unwrap_or(0),
+                "logger": restarts.get("logger").copied().unwrap_or(0),
             },
+            "plant_resumes": plant["resumes"],
             "events": events,
             "episodes": report.episodes,
             "detection_ticks": report.detection,
             "recovery_s": report.recovery,
+            "per_episode": report.per_episode,
         },
         "wall_s": start.elapsed().as_secs_f64(),
         "run_dir": out,
@@ -440,6 +447,8 @@ struct FaultReport {
     episodes: usize,
     detection: Value,
     recovery: Value,
+    /// Per episode: the last valid tick before it and the recovery time (null: none within 30 s).
+    per_episode: Vec<Value>,
 }
 
 /// Per safe-state episode: how fast it was detected, how long it lasted, and how long the
@@ -461,6 +470,7 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
     let mut md = String::from("# Fault report\n\n| # | last valid tick | detection [ticks] | safe state [ticks] | recovery [s] |\n|---|---|---|---|---|\n");
     let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
     let mut unrecovered = 0;
+    let mut per_episode = Vec::new();
     for (n, e) in eps.iter().enumerate() {
         let last = e["last_valid_tick"].as_u64().unwrap_or(0);
         let d = e["detection_ticks"].as_u64().unwrap_or(0);
@@ -480,6 +490,7 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             Some(r) => rec.push(r),
             None => unrecovered += 1,
         }
+        per_episode.push(json!({"last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "recovery_s": recovery}));
         let safe = exit.map_or("to the end".to_string(), |x| {
             (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
         });
@@ -502,5 +513,6 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
         episodes: eps.len(),
         detection: json!({"p50": pct(&detf, 0.5), "max": pct(&detf, 1.0)}),
         recovery: json!({"p50": pct(&rec, 0.5), "max": pct(&rec, 1.0), "unrecovered": unrecovered}),
+        per_episode,
     }
 }

@@ -1,0 +1,311 @@
+//! Kill scenarios repeated ten times each (Setup -> Fault -> Expected recovery -> Invariant),
+//! and a logger on a full disk. Each runs the real stack (`trms run`, realtime, 1 kHz) and
+//! judges it from the run's summaries and logs:
+//!
+//! - SIGKILL of the plant, 10 times: the supervisor restarts it, it resumes the run from its
+//!   checkpoint (same schedule, rotors off over the outage, safe state until fresh commands),
+//!   the run reaches its last tick, nothing invalid is applied, no other process crashes,
+//!   and every tick is either logged or counted as missing, the missing ones inside the outages.
+//! - SIGKILL of the observer and of the logger, 10 times each: the plant is in its safe state
+//!   within 3 ticks of every observer death; the logger continues in a new segment after each
+//!   of its deaths and loses exactly the ticks of its outages, nothing while it is alive.
+//! - A logger whose files sit on a full disk (`/dev/full`): the loop does not notice; the
+//!   logger counts every row it could not write and exits cleanly.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use trms_system_tests::{bin, Guard, Scratch};
+
+/// One stack at a time: these runs judge timing-sensitive outcomes (detection within 3
+/// ticks), and three stacks on two cores would test the VM instead.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn start(run: &Path, scenario: &str, seconds: &str) -> Guard {
+    Guard(Some(
+        Command::new(bin("trms"))
+            .args([
+                "run",
+                "--scenario",
+                scenario,
+                "--mode",
+                "realtime",
+                "--duration",
+                seconds,
+            ])
+            .arg("--out")
+            .arg(run)
+            .arg("--json")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("trms run"),
+    ))
+}
+
+fn inject(run: &Path, args: &[&str]) {
+    // The run writes pids.json once all services are up.
+    for _ in 0..100 {
+        if run.join("pids.json").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = Command::new(bin("trms"))
+        .arg("inject")
+        .args(args)
+        .arg("--run")
+        .arg(run)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "inject {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn finish(g: Guard) -> serde_json::Value {
+    let out = g.finish();
+    assert!(out.status.success(), "the run failed");
+    serde_json::from_slice(&out.stdout).expect("run summary JSON")
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .unwrap()
+}
+
+/// The seqs of every trajectory segment (trajectory.csv, trajectory.1.csv, ...), per segment.
+fn segments(run: &Path) -> Vec<Vec<u64>> {
+    let mut out = Vec::new();
+    for n in 0.. {
+        let name = if n == 0 {
+            "trajectory.csv".to_string()
+        } else {
+            format!("trajectory.{n}.csv")
+        };
+        let p = run.join(name);
+        if !p.exists() {
+            break;
+        }
+        let mut r = csv::ReaderBuilder::new()
+            .flexible(true)
+            .from_path(&p)
+            .unwrap();
+        let h = r.headers().unwrap().clone();
+        let col = h.iter().position(|h| h == "seq").expect("seq column");
+        // A killed logger may leave its last row cut short: only that one may be.
+        let mut seqs = Vec::new();
+        let recs: Vec<csv::StringRecord> = r.records().map(|x| x.unwrap()).collect();
+        for (i, x) in recs.iter().enumerate() {
+            if x.len() != h.len() {
+                assert_eq!(
+                    i,
+                    recs.len() - 1,
+                    "{}: a torn row before the end",
+                    p.display()
+                );
+                break;
+            }
+            seqs.push(x[col].parse::<u64>().unwrap());
+        }
+        out.push(seqs);
+    }
+    out
+}
+
+/// Irregular instants (ms between kills), so the kills land on arbitrary ticks.
+const WAITS: [u64; 10] = [1500, 1130, 970, 1210, 1050, 890, 1170, 1010, 1290, 930];
+
+#[test]
+fn ten_plant_kills_resume_the_run() {
+    let _one = serial();
+    let dir = Scratch::new("kill-plant");
+    let run = dir.path("run");
+    let g = start(&run, "stabilize-loe", "16");
+    for w in WAITS {
+        std::thread::sleep(Duration::from_millis(w));
+        inject(&run, &["kill", "plant"]);
+    }
+    let s = finish(g);
+    let f = &s["faults"];
+    assert_eq!(f["restarts"]["plant"], 10, "{f}");
+    for svc in ["observer", "controller", "logger"] {
+        assert_eq!(f["restarts"][svc], 0, "{svc} crashed: {f}");
+    }
+    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    let resumes = f["plant_resumes"].as_array().expect("plant_resumes");
+    assert_eq!(resumes.len(), 10, "{f}");
+    let windows: Vec<(u64, u64)> = resumes
+        .iter()
+        .map(|r| {
+            (
+                r["from_tick"].as_u64().unwrap(),
+                r["at_tick"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    for w in windows.windows(2) {
+        assert!(w[0].1 <= w[1].0, "resumes out of order: {windows:?}");
+    }
+    for (a, b) in &windows {
+        // Restart backoff (100 ms) plus start-up; a second would mean something hung.
+        assert!(b > a && b - a < 1500, "outage {a}..{b}");
+    }
+    // The run went on to its last tick, and every tick is either logged or counted.
+    let segs = segments(&run);
+    assert_eq!(segs.len(), 1, "the logger never restarted");
+    let seqs = &segs[0];
+    assert_eq!(
+        *seqs.last().unwrap(),
+        16_000,
+        "the run did not reach its end"
+    );
+    let logger = json(&run.join("logger.json"));
+    let rows = logger["rows"].as_u64().unwrap();
+    let incomplete = logger["incomplete_ticks"].as_u64().unwrap();
+    assert_eq!(rows as usize, seqs.len());
+    assert_eq!(rows + incomplete, 16_001, "{logger}");
+    // The missing ticks are the outages (plus at most a couple at each restart's edge).
+    let mut outside = 0;
+    let mut prev = None;
+    for &k in seqs {
+        if let Some(p) = prev {
+            for gap in p + 1..k {
+                if !windows.iter().any(|(a, b)| gap + 25 >= *a && gap < *b) {
+                    outside += 1;
+                }
+            }
+        }
+        prev = Some(k);
+    }
+    assert!(
+        outside <= 30,
+        "{outside} ticks missing outside the plant's outages"
+    );
+}
+
+#[test]
+fn ten_observer_and_ten_logger_kills() {
+    let _one = serial();
+    let dir = Scratch::new("kill-obs-log");
+    let run = dir.path("run");
+    let g = start(&run, "stabilize-loe", "25");
+    for (i, w) in WAITS.iter().chain(WAITS.iter()).enumerate() {
+        std::thread::sleep(Duration::from_millis(w * 11 / 10));
+        inject(
+            &run,
+            &["kill", if i % 2 == 0 { "observer" } else { "logger" }],
+        );
+    }
+    let s = finish(g);
+    let f = &s["faults"];
+    assert_eq!(f["restarts"]["observer"], 10, "{f}");
+    assert_eq!(f["restarts"]["logger"], 10, "{f}");
+    assert_eq!(f["restarts"]["controller"], 0, "{f}");
+    assert_eq!(f["restarts"]["plant"], 0, "{f}");
+    assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
+    assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
+    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    // Eleven segments (one per logger life). Every tick of the run is in a segment, or
+    // missing inside one only while the observer was dead (its safe-state episodes), or
+    // between segments: the logger's outage, one gap per logger kill.
+    let segs = segments(&run);
+    assert_eq!(segs.len(), 11, "one segment per logger life");
+    let episodes: Vec<(u64, u64)> = f["per_episode"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            let a = e["last_valid_tick"].as_u64().unwrap();
+            (a, e["exit_tick"].as_u64().unwrap_or(u64::MAX))
+        })
+        .collect();
+    let mut unexplained = Vec::new();
+    for seg in &segs {
+        for w in seg.windows(2) {
+            for k in w[0] + 1..w[1] {
+                if !episodes.iter().any(|(a, b)| k >= *a && k <= b + 5) {
+                    unexplained.push(k);
+                }
+            }
+        }
+    }
+    assert!(
+        unexplained.is_empty(),
+        "ticks lost while the logger was alive: {unexplained:?}"
+    );
+    for w in segs.windows(2) {
+        let (end, next) = (*w[0].last().unwrap(), w[1][0]);
+        // Backoff 100 ms plus start-up; the dead logger's unflushed rows are part of it.
+        assert!(next > end + 50 && next < end + 3000, "outage {end}..{next}");
+    }
+    let cycles = s["cycles"].as_u64().unwrap();
+    assert_eq!(cycles, 25_001);
+    assert_eq!(*segs.last().unwrap().last().unwrap(), 25_000);
+}
+
+#[test]
+fn a_logger_on_a_full_disk_never_affects_the_loop() {
+    let _one = serial();
+    let dir = Scratch::new("full-disk");
+    let run = dir.path("run");
+    // A 200 kB disk budget for the logger's data files: past it every write fails with
+    // StorageFull, as on a full disk (about one second into the run).
+    let cfg = dir.path("quota.toml");
+    std::fs::write(&cfg, "[stack]\nlog_quota_mb = 0.2\n").unwrap();
+    let g = Guard(Some(
+        Command::new(bin("trms"))
+            .args([
+                "run",
+                "--scenario",
+                "sine",
+                "--mode",
+                "realtime",
+                "--duration",
+                "5",
+            ])
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run)
+            .arg("--json")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let s = finish(g);
+    let f = &s["faults"];
+    for svc in ["plant", "observer", "controller", "logger"] {
+        assert_eq!(f["restarts"][svc], 0, "{svc} died: {f}");
+    }
+    assert_eq!(s["cycles"], 5001);
+    assert_eq!(f["invalid_commands_applied"], 0);
+    // The plant never waits for the logger: a loop held up by the disk would miss most ticks
+    // after the disk filled; this VM's own stalls cost a few (measured: 0-10).
+    let missing = s["plant"]["missing_commands"].as_u64().unwrap();
+    assert!(
+        missing < 50,
+        "{missing} commands missing: the loop noticed the disk"
+    );
+    let l = &s["logger"];
+    let written = l["received"].as_u64().unwrap();
+    let unwritten = l["rows_unwritten"].as_u64().unwrap();
+    assert!(written > 100 && unwritten > 3000, "{l}");
+    // Every tick assembled is either written or counted as unwritten.
+    let lj = json(&run.join("logger.json"));
+    assert_eq!(
+        lj["rows"].as_u64().unwrap() + lj["incomplete_ticks"].as_u64().unwrap(),
+        5001,
+        "{lj}"
+    );
+    assert!(lj["binlog_unwritten"].as_u64().unwrap() > 0, "{lj}");
+}
