@@ -309,3 +309,77 @@ fn a_logger_on_a_full_disk_never_affects_the_loop() {
     );
     assert!(lj["binlog_unwritten"].as_u64().unwrap() > 0, "{lj}");
 }
+
+#[test]
+fn failed_sensor_reads_and_actuator_writes_put_the_plant_in_its_safe_state_at_once() {
+    let _one = serial();
+    let dir = Scratch::new("io-faults");
+    let run = dir.path("run");
+    // The simulated rig's reads fail for 300 ms from 2 s, its writes for 100 ms from 3.5 s.
+    let cfg = dir.path("io.toml");
+    std::fs::write(
+        &cfg,
+        "[stack.io_faults]\nread_failures = [[2.0, 2.3]]\nwrite_failures = [[3.5, 3.6]]\n",
+    )
+    .unwrap();
+    let g = Guard(Some(
+        Command::new(bin("trms"))
+            .args([
+                "run",
+                "--scenario",
+                "stabilize-loe",
+                "--mode",
+                "realtime",
+                "--duration",
+                "6",
+            ])
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run)
+            .arg("--json")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let s = finish(g);
+    let f = &s["faults"];
+    assert_eq!(f["io_read_failures"], 300, "{f}");
+    assert_eq!(f["io_write_failures"], 100, "{f}");
+    assert_eq!(f["invalid_commands_applied"], 0);
+    for svc in ["plant", "observer", "controller", "logger"] {
+        assert_eq!(f["restarts"][svc], 0, "{svc} died: {f}");
+    }
+    let eps = f["per_episode"].as_array().unwrap();
+    let find = |cause: &str| {
+        eps.iter()
+            .find(|e| e["cause"] == cause)
+            .unwrap_or_else(|| panic!("no {cause} episode: {eps:?}"))
+    };
+    // Entered in the very tick of the first failure; left only after the failures ended,
+    // when fresh commands came again.
+    let r = find("sensor read");
+    assert_eq!(r["entry_tick"], 2000, "{r}");
+    assert!(
+        r["exit_tick"]
+            .as_u64()
+            .is_some_and(|x| x > 2300 && x < 2400),
+        "{r}"
+    );
+    let w = find("actuator write");
+    assert_eq!(w["entry_tick"], 3500, "{w}");
+    assert!(
+        w["exit_tick"]
+            .as_u64()
+            .is_some_and(|x| x > 3600 && x < 3700),
+        "{w}"
+    );
+    // No measurement exists for a failed read: the logger has none of those ticks.
+    let seqs = &segments(&run)[0];
+    assert!(
+        !seqs.iter().any(|k| (2000..2300).contains(k)),
+        "rows for unread ticks"
+    );
+    assert_eq!(s["cycles"], 6001);
+}

@@ -13,10 +13,12 @@
 //! 2 bad configuration, 3 iceoryx2 failure.
 
 mod checkpoint;
+mod rig;
 
 use checkpoint::{Counters, Resumed};
 use clap::Parser;
 use iceoryx2::prelude::PortFactory;
+use rig::{Rig, RigError, SimRig};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -48,6 +50,8 @@ struct Episode {
     detection_ticks: u32,
     /// First tick with a fresh valid command again (None: the run ended in the safe state).
     exit_tick: Option<u64>,
+    /// What put the plant there: missing commands, or a failed sensor read / actuator write.
+    cause: &'static str,
 }
 
 #[derive(Serialize)]
@@ -73,9 +77,22 @@ struct Summary {
     /// Restarts of the plant during this run, oldest first (the counters above include the
     /// ticks of the earlier processes up to their last checkpoint).
     resumes: Vec<Resumed>,
+    /// Ticks whose sensor read or actuator write failed (each puts the plant in its safe state).
+    io_read_failures: u64,
+    io_write_failures: u64,
 }
 
 /// Moves `from` toward `to` by at most `step` per axis.
+/// The true state of a rig that does not know it (hardware): NaN, as the samples document.
+fn nan_state() -> trms_core::model::RateState {
+    let n = Axes::splat(f64::NAN);
+    trms_core::model::RateState {
+        angle: n,
+        rate: n,
+        rotor: n,
+    }
+}
+
 fn slew(from: Axes<f64>, to: Axes<f64>, step: f64) -> Axes<f64> {
     from.zip(to, |a, b| a + (b - a).clamp(-step, step))
 }
@@ -173,7 +190,16 @@ fn run() -> i32 {
         // The outage: the beam moves on with the rotors off (the drive's output watchdog).
         plant.advance(Axes::splat(0.0), (first - c.next_k) as f64 * dt);
     }
-    let mut sensor = Sensor::new(cfg.core.sensor);
+    let mut rig = SimRig::new(
+        plant,
+        Sensor::new(cfg.core.sensor),
+        cfg.stack.io_faults.clone(),
+        dt,
+    );
+    let (mut io_read_failures, mut io_write_failures) = (0u64, 0u64);
+    // Ticks in a row with working I/O: the safe state entered for an I/O failure is left
+    // only after a whole tick of successful reads and writes (and fresh commands).
+    let mut io_ok_streak = 1u32;
     let mut wake = Latency::new(cfg.stack.deadlines_us.wake * 1000);
     let mut e2e = Latency::new(cfg.stack.deadlines_us.e2e * 1000);
     let (mut applied_n, mut missing, mut stale, mut invalid, mut safe_entries) = (
@@ -263,7 +289,7 @@ fn run() -> i32 {
                 Some((c, arrived)) => {
                     e2e.record(arrived.saturating_sub(prev_sched));
                     let cmd = Axes::new(c.duty[0], c.duty[1]);
-                    if in_safe_state {
+                    if in_safe_state && io_ok_streak > 0 {
                         // Fresh valid commands again: leave the safe state through a ramp.
                         in_safe_state = false;
                         recovering = true;
@@ -271,13 +297,15 @@ fn run() -> i32 {
                             e.exit_tick = Some(k);
                         }
                     }
-                    applied = if recovering {
+                    applied = if in_safe_state {
+                        applied
+                    } else if recovering {
                         slew(applied, cmd, ramp)
                     } else {
                         cmd
                     };
                     recovering = recovering && applied != cmd;
-                    applied_n += 1;
+                    applied_n += u64::from(!in_safe_state);
                     consecutive_misses = 0;
                 }
                 None => {
@@ -296,6 +324,7 @@ fn run() -> i32 {
                         last_valid_tick: k - u64::from(consecutive_misses),
                         detection_ticks: consecutive_misses,
                         exit_tick: None,
+                        cause: "commands",
                     });
                 }
             }
@@ -310,15 +339,53 @@ fn run() -> i32 {
             invalid_applied += 1;
             applied = Axes::splat(0.0);
         }
-        let truth = plant.state();
-        let m = sensor.measure(&truth, applied);
-        let stamp = Stamp {
-            seq: k,
-            scheduled_ns: sched,
-            published_ns: now_ns(),
+        // The rig: drive the rotors, read the sensors. A failure of either puts the plant in
+        // its safe state in this very tick; a failed read publishes nothing (a stale or made-up
+        // measurement would be worse than a gap, which the stages detect).
+        let write = rig.write(k, applied);
+        let read = rig.read(k, applied);
+        let io_error = match (&write, &read) {
+            (Err(e), _) | (_, Err(e)) => Some(*e),
+            _ => None,
         };
-        send(&mpub, &mnot, MeasurementV1::new(stamp, &m, &truth, late));
-        plant.advance(applied, dt);
+        if write.is_err() {
+            io_write_failures += 1;
+        }
+        match read {
+            Ok((m, truth)) => {
+                let stamp = Stamp {
+                    seq: k,
+                    scheduled_ns: sched,
+                    published_ns: now_ns(),
+                };
+                let truth = truth.unwrap_or_else(nan_state);
+                send(&mpub, &mnot, MeasurementV1::new(stamp, &m, &truth, late));
+            }
+            Err(_) => io_read_failures += 1,
+        }
+        if let Some(e) = io_error {
+            io_ok_streak = 0;
+            if !in_safe_state {
+                in_safe_state = true;
+                recovering = false;
+                safe_entries += 1;
+                if episodes.len() < episodes.capacity() {
+                    episodes.push(Episode {
+                        entry_tick: k,
+                        last_valid_tick: k,
+                        detection_ticks: 0,
+                        exit_tick: None,
+                        cause: match e {
+                            RigError::Read => "sensor read",
+                            RigError::Write => "actuator write",
+                        },
+                    });
+                }
+            }
+        } else {
+            io_ok_streak = io_ok_streak.saturating_add(1);
+        }
+        rig.pass(dt);
         prev_sched = sched;
         ticks += 1;
         if let Some(c) = &ckpt {
@@ -332,7 +399,7 @@ fn run() -> i32 {
                 max_detection: u64::from(max_detection),
                 invalid_applied,
             };
-            c.publish(k + 1, &plant.state(), &counters, now_ns());
+            c.publish(k + 1, &rig.state(), &counters, now_ns());
         }
         health.tick(ticks, k, e2e.deadline_misses, missing);
         hb.progress();
@@ -349,8 +416,15 @@ fn run() -> i32 {
         scheduled_ns: now_ns(),
         published_ns: now_ns(),
     };
-    let truth = plant.state();
-    let m = sensor.measure(&truth, Axes::splat(0.0));
+    let truth = rig.state();
+    let m = rig
+        .read(last + 1, Axes::splat(0.0))
+        .map(|(m, _)| m)
+        .unwrap_or(trms_core::plant::Measurement {
+            angle: truth.angle,
+            rate: Axes::splat(f64::NAN),
+            applied_duty: Axes::splat(0.0),
+        });
     send(&mpub, &mnot, MeasurementV1::new(end, &m, &truth, 0));
     let s = Summary {
         service: "plant",
@@ -370,6 +444,8 @@ fn run() -> i32 {
         e2e_us: e2e.summary(),
         rt,
         resumes,
+        io_read_failures,
+        io_write_failures,
     };
     write_report(
         &cfg.stack.log_dir,

@@ -116,6 +116,7 @@ pub struct StackSection {
     /// on a full disk: the logger counts what it could not write and never slows the loop.
     pub log_quota_mb: f64,
     pub supervision: Supervision,
+    pub io_faults: IoFaults,
     /// The plant starts ticking once this many subscribers read measurements (observer and
     /// logger: 2), or after 10 s with a warning.
     pub wait_for_subscribers: usize,
@@ -143,8 +144,32 @@ impl Default for StackSection {
             log_dir: "runs/stack".into(),
             log_quota_mb: 0.0,
             supervision: Supervision::default(),
+            io_faults: IoFaults::default(),
             wait_for_subscribers: 2,
         }
+    }
+}
+
+/// Simulated I/O failures of the plant's rig boundary: windows `[from_s, until_s)` of run
+/// time (tick k at k dt) in which sensor reads or actuator writes fail. Empty: none. For
+/// fault-injection tests and for rehearsing a rig's failure handling.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IoFaults {
+    pub read_failures: Vec<[f64; 2]>,
+    pub write_failures: Vec<[f64; 2]>,
+}
+
+impl IoFaults {
+    fn within(w: &[[f64; 2]], t: f64) -> bool {
+        // A few windows at most: a linear scan, no allocation.
+        w.iter().any(|[a, b]| t >= *a - 1e-9 && t < *b - 1e-9)
+    }
+    pub fn read_fails_at(&self, t_s: f64) -> bool {
+        Self::within(&self.read_failures, t_s)
+    }
+    pub fn write_fails_at(&self, t_s: f64) -> bool {
+        Self::within(&self.write_failures, t_s)
     }
 }
 
@@ -238,6 +263,18 @@ impl StackConfig {
                 "log_quota_mb: {} must be 0 (unlimited) or positive",
                 s.log_quota_mb
             )));
+        }
+        for w in s
+            .io_faults
+            .read_failures
+            .iter()
+            .chain(&s.io_faults.write_failures)
+        {
+            if !(w[0].is_finite() && w[1].is_finite() && w[0] >= 0.0 && w[1] > w[0]) {
+                return Err(StackConfigError::Invalid(format!(
+                    "io_faults: window {w:?} must be [from_s, until_s] with 0 <= from < until"
+                )));
+            }
         }
         // A named iceoryx2 file must exist and parse now, not when the first service starts.
         self.iceoryx()?;

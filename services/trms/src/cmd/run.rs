@@ -356,6 +356,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             "invalid_commands_rejected": plant["invalid_commands"],
             "stale_commands_rejected": plant["stale_commands"],
             "invalid_commands_applied": plant["invalid_commands_applied"],
+            "io_read_failures": plant["io_read_failures"],
+            "io_write_failures": plant["io_write_failures"],
             "restarts": {
                 "plant": restarts.get("plant").copied().unwrap_or(0),
                 "observer": restarts.get("observer").copied().unwrap_or(0),
@@ -467,7 +469,7 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             .max((r.ref_raw_v - r.a_v_true).abs())
     };
     let ticks_per_s = (1.0 / dt).round() as u64;
-    let mut md = String::from("# Fault report\n\n| # | last valid tick | detection [ticks] | safe state [ticks] | recovery [s] |\n|---|---|---|---|---|\n");
+    let mut md = String::from("# Fault report\n\n| # | cause | last valid tick | detection [ticks] | safe state [ticks] | recovery [s] |\n|---|---|---|---|---|---|\n");
     let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
     let mut unrecovered = 0;
     let mut per_episode = Vec::new();
@@ -490,12 +492,13 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             Some(r) => rec.push(r),
             None => unrecovered += 1,
         }
-        per_episode.push(json!({"last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "recovery_s": recovery}));
+        per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "recovery_s": recovery}));
         let safe = exit.map_or("to the end".to_string(), |x| {
             (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
         });
         let r = recovery.map_or("not within 30 s".to_string(), |r| format!("{r:.3}"));
-        md += &format!("| {} | {last} | {d} | {safe} | {r} |\n", n + 1);
+        let cause = e["cause"].as_str().unwrap_or("commands");
+        md += &format!("| {} | {cause} | {last} | {d} | {safe} | {r} |\n", n + 1);
     }
     det.sort_unstable();
     rec.sort_by(f64::total_cmp);
