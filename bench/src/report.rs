@@ -106,7 +106,9 @@ shared-memory check for iceoryx2); the plant busy-waits for its tick. Burns a co
 - **timed**: time-triggered. The plant sleeps until its tick minus its timer's learned lateness, \
 then busy-waits to the exact tick; each stage sleeps until just before its input is due (learned \
 from the senders' publish stamps, never from its own wake-ups), busy-polls at most 150 us, then \
-falls back to blocking.
+falls back to blocking. Only as many waits busy-poll as there are cores (on 2 cores: the plant's \
+tick and the observer's input; the controller and the plant's command wait block), because a \
+spinner sharing a core with the stage doing the work delays it.
 - Every stage runs the stack's step functions (plant RK4 + encoder sensor, observer with Levant \
 differentiators, SMDO-SMC) on the stack's `#[repr(C)]` samples, padded to the payload size; the \
 padding is rewritten for every message. Passive subscribers (separate processes) subscribe to \
@@ -209,24 +211,20 @@ pub struct MatrixReport<'a> {
     pub subscribers: &'a [usize],
 }
 
-/// The best variant at 1 kHz, 64 B, no extra subscribers: lowest e2e p50 among those with no
-/// more deadline misses than their raw timer.
+/// The variants at 1 kHz, `payload`, no extra subscribers, fastest first (lowest e2e p50).
+/// The first is "the best variant"; whether it also keeps the deadline-miss count of its raw
+/// timer is judged separately (the report's target table), not hidden in the choice.
+pub fn ranked(cells: &[LoopResult], payload: usize) -> Vec<&LoopResult> {
+    let mut v: Vec<&LoopResult> = cells
+        .iter()
+        .filter(|c| c.payload_bytes == payload && c.extra_subscribers == 0 && c.rate == 1000.0)
+        .collect();
+    v.sort_by(|a, b| a.e2e_us.p50.total_cmp(&b.e2e_us.p50));
+    v
+}
+
 pub fn best_variant(cells: &[LoopResult], payload: usize) -> Option<&LoopResult> {
-    let ok = |c: &&LoopResult| {
-        c.payload_bytes == payload
-            && c.extra_subscribers == 0
-            && c.rate == 1000.0
-            && c.deadline_misses <= c.raw_timer_deadline_misses.unwrap_or(0)
-    };
-    let mut v: Vec<&LoopResult> = cells.iter().filter(ok).collect();
-    if v.is_empty() {
-        v = cells
-            .iter()
-            .filter(|c| c.payload_bytes == payload && c.extra_subscribers == 0 && c.rate == 1000.0)
-            .collect();
-    }
-    v.into_iter()
-        .min_by(|a, b| a.e2e_us.p50.total_cmp(&b.e2e_us.p50))
+    ranked(cells, payload).into_iter().next()
 }
 
 pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
@@ -239,7 +237,7 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         "Measured {} on {} ({} cores), Linux {}; SCHED_OTHER (no real-time privileges used), \
          timer slack 1 ns, no CPU pinning. Command: `{}`. Each cell ran {} s, then the raw timer \
          (an empty loop of absolute-time sleeps) ran {} s at the same rate, so every figure has \
-         its baseline from the same minutes. Smallest payload: the stack's samples are 128-144 B, \
+         its baseline from the same minutes; a discarded warm-up cell runs first. Smallest payload: the stack's samples are 128-144 B, \
          so \"64 B\" means the samples at their natural size.\n",
         m.date_utc, m.cpu, m.cores, m.kernel, r.command, r.cell_duration_s, r.cell_duration_s
     );
@@ -458,7 +456,7 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
     }
     let _ = writeln!(
         s,
-        "## Reproduce\n\n```\ncargo build --release --workspace --bins\ntarget/release/trms bench matrix --out runs/bench-matrix            # full matrix\ntarget/release/trms bench matrix --quick --out runs/bench-quick      # under two minutes\ntarget/release/trms bench loop --transport uds --wait timed --payload 4096 --duration 10\ncargo bench -p trms-bench --bench steps                              # micro-benchmarks\n```"
+        "## Reproduce\n\n```\ncargo build --release --workspace --bins\ntarget/release/trms bench matrix --out runs/bench-matrix            # full matrix\ntarget/release/trms bench matrix --quick --out runs/bench-quick      # under two minutes\ntarget/release/trms bench matrix --resume --out runs/bench-matrix   # continue an interrupted one\ntarget/release/trms bench loop --transport uds --wait timed --payload 4096 --duration 10\ncargo bench -p trms-bench --bench steps                              # micro-benchmarks\n```"
     );
     s
 }

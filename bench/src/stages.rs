@@ -251,7 +251,12 @@ fn step_functions() -> Result<
 }
 
 fn timer(spec: &LoopSpec) -> Result<(), StageError> {
-    let period = spec.period_ns().max(1_000_000);
+    // The same rate as the loop (back-to-back runs have no timer: the driver skips it).
+    let period = if spec.period_ns() > 0 {
+        spec.period_ns()
+    } else {
+        1_000_000
+    };
     let mut rec = Recorder::new(Role::Timer, &[("wake", period)]);
     let ticks = (spec.duration_s * 1e9 / period as f64).round() as u64;
     let t0 = now_ns() + 10_000_000;

@@ -260,16 +260,29 @@ pub fn latency(
         .label_style(("sans-serif", 16))
         .draw()
         .map_err(e)?;
+    // Enough distinct colours for the benchmark matrix's 12 variants plus the raw timer
+    // (which is always drawn black, as the floor under everything else).
     let colors = [
         RGBColor(31, 119, 180),
         RGBColor(214, 39, 40),
         RGBColor(44, 160, 44),
         RGBColor(148, 103, 189),
         RGBColor(255, 127, 14),
-        RGBColor(90, 90, 90),
+        RGBColor(23, 190, 207),
+        RGBColor(227, 119, 194),
+        RGBColor(140, 86, 75),
+        RGBColor(188, 189, 34),
+        RGBColor(127, 127, 127),
+        RGBColor(174, 199, 232),
+        RGBColor(255, 152, 150),
+        RGBColor(152, 223, 138),
     ];
     for (i, (name, pts)) in series.iter().enumerate() {
-        let c = colors[i % colors.len()];
+        let c = if name.starts_with("raw timer") {
+            BLACK
+        } else {
+            colors[i % colors.len()]
+        };
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
             .map_err(e)?
@@ -281,7 +294,8 @@ pub fn latency(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
-        .position(SeriesLabelPosition::UpperLeft)
+        // Low latencies at high percentiles never occur: the lower right is always free.
+        .position(SeriesLabelPosition::LowerRight)
         .draw()
         .map_err(e)?;
     root.present()

@@ -72,6 +72,10 @@ struct MatrixArgs {
     /// Report directory (default runs/bench-matrix-<pid>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Reuse the cells already measured in --out (their summary.json), run only the missing
+    /// ones: continues an interrupted matrix.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Args)]
@@ -297,6 +301,19 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
             s.extra_subscribers,
             s.rate_hz
         ));
+        if a.resume {
+            if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
+                // Only a cell measured with this run's duration counts as done.
+                let done = serde_json::from_str::<LoopResult>(&text)
+                    .ok()
+                    .filter(|r| r.duration_s == dur);
+                if let Some(r) = done {
+                    cells.push(r);
+                    bar.inc(1);
+                    return Ok(());
+                }
+            }
+        }
         let run: LoopRun =
             run_loop(s, &l, &mut |_| {}).with_context(|| format!("cell {}", dir.display()))?;
         run.write(&dir)?;
@@ -304,34 +321,43 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
         bar.inc(1);
         Ok(())
     };
+    // A discarded warm-up cell first: the first processes of a session pay for page cache
+    // and CPU-frequency effects that would otherwise land on the matrix's first cell.
+    bar.set_message("warm-up (discarded)");
+    run_loop(
+        spec(
+            TransportKind::Iceoryx2,
+            WaitKind::Block,
+            1000.0,
+            dur.min(1.0),
+            0,
+            64,
+            50,
+        ),
+        &l,
+        &mut |_| {},
+    )
+    .context("warm-up cell")?;
     for s in plan {
         one(s, &mut cells)?;
     }
-    let best = report::best_variant(&cells, PAYLOADS[0])
-        .map(|b| (b.transport.clone(), b.wait.clone()))
-        .context("no 1 kHz cells")?;
+    // 5 kHz: the best variant (lowest e2e p50 at 64 B) and the blocking iceoryx2 chain as
+    // the reference (or, if that is the best, the runner-up).
     let parse_t = |n: &str| TransportKind::ALL.into_iter().find(|t| t.name() == n);
     let parse_w = |n: &str| WaitKind::ALL.into_iter().find(|w| w.name() == n);
-    let (bt, bw) = (
-        parse_t(&best.0).context("transport")?,
-        parse_w(&best.1).context("wait")?,
-    );
-    one(spec(bt, bw, 5000.0, dur, 0, PAYLOADS[0], 50), &mut cells)?;
-    if (bt, bw) != (TransportKind::Iceoryx2, WaitKind::Block) {
-        one(
-            spec(
-                TransportKind::Iceoryx2,
-                WaitKind::Block,
-                5000.0,
-                dur,
-                0,
-                PAYLOADS[0],
-                50,
-            ),
-            &mut cells,
-        )?;
+    let ranked: Vec<(TransportKind, WaitKind)> = report::ranked(&cells, PAYLOADS[0])
+        .iter()
+        .filter_map(|c| Some((parse_t(&c.transport)?, parse_w(&c.wait)?)))
+        .collect();
+    let best = *ranked.first().context("no 1 kHz cells")?;
+    let reference = (TransportKind::Iceoryx2, WaitKind::Block);
+    let second = if best == reference {
+        ranked.get(1).copied().unwrap_or(reference)
     } else {
-        bar.inc(1);
+        reference
+    };
+    for (t, w) in [best, second] {
+        one(spec(t, w, 5000.0, dur, 0, PAYLOADS[0], 50), &mut cells)?;
     }
     bar.finish_and_clear();
 
