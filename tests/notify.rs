@@ -28,6 +28,16 @@ impl Drop for Kids {
     }
 }
 
+/// Removes the run's shared memory when the test ends, pass or fail (declared before the
+/// children, so it runs after they are gone).
+struct ShmCleanup(iceoryx2::config::Config);
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        let _ = trms_ipc::ports::cleanup(&self.0, Duration::from_millis(500));
+        trms_ipc::ports::remove_run_leftovers(&self.0);
+    }
+}
+
 /// Collects every datagram on a socket with its arrival time.
 struct Listener {
     msgs: Arc<Mutex<Vec<(Instant, String)>>>,
@@ -130,6 +140,7 @@ fn ready_then_watchdog_pings_only_while_the_loop_progresses() {
         }
         cmd.spawn().expect("start service")
     };
+    let shm = ShmCleanup(cfg.iceoryx().unwrap());
     let mut kids = Kids(Vec::new());
     // As systemd orders them: the plant first, the others once it is ready.
     kids.0.push(spawn(
@@ -199,9 +210,7 @@ fn ready_then_watchdog_pings_only_while_the_loop_progresses() {
     signal(obs, nix::sys::signal::Signal::SIGCONT);
 
     drop(kids);
-    let ice = cfg.iceoryx().unwrap();
-    let _ = trms_ipc::ports::cleanup(&ice, Duration::from_millis(500));
-    trms_ipc::ports::remove_run_leftovers(&ice);
+    drop(shm);
     assert!(
         shm_entries(&prefix).is_empty(),
         "left {:?}",
@@ -248,6 +257,7 @@ fn only_the_loop_thread_gets_real_time_priority() {
     std::fs::write(&path, cfg.to_toml_string()).unwrap();
     let sock = scratch.path("plant.notify");
     let l = Listener::bind(&sock);
+    let shm = ShmCleanup(cfg.iceoryx().unwrap());
     let kids = Kids(vec![Command::new(bin("trms-plant"))
         .args([
             "--config",
@@ -269,9 +279,7 @@ fn only_the_loop_thread_gets_real_time_priority() {
     std::thread::sleep(Duration::from_millis(300));
     let p = thread_policies(kids.0[0].id());
     drop(kids);
-    let ice = cfg.iceoryx().unwrap();
-    let _ = trms_ipc::ports::cleanup(&ice, Duration::from_millis(500));
-    trms_ipc::ports::remove_run_leftovers(&ice);
+    drop(shm);
     let main = p.iter().find(|(n, _)| n == "trms-plant").map(|x| x.1);
     let dog = p.iter().find(|(n, _)| n == "watchdog").map(|x| x.1);
     assert_eq!(dog, Some(0), "watchdog thread must stay SCHED_OTHER: {p:?}");

@@ -72,6 +72,19 @@ pub fn shm_entries(prefix: &str) -> Vec<String> {
             );
         }
     }
+    // Node directories are named by node id; their files carry the prefix.
+    if let Ok(rd) = std::fs::read_dir("/tmp/iceoryx2/nodes") {
+        for d in rd.flatten() {
+            if let Ok(files) = std::fs::read_dir(d.path()) {
+                v.extend(
+                    files
+                        .flatten()
+                        .map(|e| e.file_name().to_string_lossy().into_owned())
+                        .filter(|n| n.starts_with(prefix)),
+                );
+            }
+        }
+    }
     v
 }
 

@@ -201,6 +201,27 @@ pub fn remove_run_leftovers(cfg: &Config) -> usize {
             }
         }
     }
+    // A node killed before it could clean up leaves a directory named by its id (not by the
+    // prefix) holding prefixed files: remove those, and the directory once it is empty.
+    if let Ok(rd) = std::fs::read_dir(root.join("nodes")) {
+        for d in rd.flatten().filter(|d| d.path().is_dir()) {
+            let Ok(files) = std::fs::read_dir(d.path()) else {
+                continue;
+            };
+            let mut ours = false;
+            for f in files.flatten() {
+                if f.file_name().to_string_lossy().starts_with(&prefix) {
+                    ours = true;
+                    if std::fs::remove_file(f.path()).is_ok() {
+                        removed += 1;
+                    }
+                }
+            }
+            if ours {
+                let _ = std::fs::remove_dir(d.path());
+            }
+        }
+    }
     removed
 }
 
