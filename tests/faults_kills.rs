@@ -13,9 +13,8 @@
 //!   logger counts every row it could not write and exits cleanly.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, Guard, Scratch};
+use trms_system_tests::{finish_run as finish, inject, start_run, Scratch};
 
 /// One stack at a time: these runs judge timing-sensitive outcomes (detection within 3
 /// ticks), and three stacks on two cores would test the VM instead.
@@ -23,56 +22,6 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn start(run: &Path, scenario: &str, seconds: &str) -> Guard {
-    Guard(Some(
-        Command::new(bin("trms"))
-            .args([
-                "run",
-                "--scenario",
-                scenario,
-                "--mode",
-                "realtime",
-                "--duration",
-                seconds,
-            ])
-            .arg("--out")
-            .arg(run)
-            .arg("--json")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("trms run"),
-    ))
-}
-
-fn inject(run: &Path, args: &[&str]) {
-    // The run writes pids.json once all services are up.
-    for _ in 0..100 {
-        if run.join("pids.json").exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let o = Command::new(bin("trms"))
-        .arg("inject")
-        .args(args)
-        .arg("--run")
-        .arg(run)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "inject {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
-fn finish(g: Guard) -> serde_json::Value {
-    let out = g.finish();
-    assert!(out.status.success(), "the run failed");
-    serde_json::from_slice(&out.stdout).expect("run summary JSON")
 }
 
 fn json(p: &Path) -> serde_json::Value {
@@ -129,7 +78,7 @@ fn ten_plant_kills_resume_the_run() {
     let _one = serial();
     let dir = Scratch::new("kill-plant");
     let run = dir.path("run");
-    let g = start(&run, "stabilize-loe", "16");
+    let g = start_run(&run, "stabilize-loe", "16", None);
     for w in WAITS {
         std::thread::sleep(Duration::from_millis(w));
         inject(&run, &["kill", "plant"]);
@@ -197,7 +146,7 @@ fn ten_observer_and_ten_logger_kills() {
     let _one = serial();
     let dir = Scratch::new("kill-obs-log");
     let run = dir.path("run");
-    let g = start(&run, "stabilize-loe", "25");
+    let g = start_run(&run, "stabilize-loe", "25", None);
     for (i, w) in WAITS.iter().chain(WAITS.iter()).enumerate() {
         std::thread::sleep(Duration::from_millis(w * 11 / 10));
         inject(
@@ -261,27 +210,7 @@ fn a_logger_on_a_full_disk_never_affects_the_loop() {
     // StorageFull, as on a full disk (about one second into the run).
     let cfg = dir.path("quota.toml");
     std::fs::write(&cfg, "[stack]\nlog_quota_mb = 0.2\n").unwrap();
-    let g = Guard(Some(
-        Command::new(bin("trms"))
-            .args([
-                "run",
-                "--scenario",
-                "sine",
-                "--mode",
-                "realtime",
-                "--duration",
-                "5",
-            ])
-            .arg("--config")
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run)
-            .arg("--json")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    ));
+    let g = start_run(&run, "sine", "5", Some(&cfg));
     let s = finish(g);
     let f = &s["faults"];
     for svc in ["plant", "observer", "controller", "logger"] {
@@ -322,27 +251,7 @@ fn failed_sensor_reads_and_actuator_writes_put_the_plant_in_its_safe_state_at_on
         "[stack.io_faults]\nread_failures = [[2.0, 2.3]]\nwrite_failures = [[3.5, 3.6]]\n",
     )
     .unwrap();
-    let g = Guard(Some(
-        Command::new(bin("trms"))
-            .args([
-                "run",
-                "--scenario",
-                "stabilize-loe",
-                "--mode",
-                "realtime",
-                "--duration",
-                "6",
-            ])
-            .arg("--config")
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run)
-            .arg("--json")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    ));
+    let g = start_run(&run, "stabilize-loe", "6", Some(&cfg));
     let s = finish(g);
     let f = &s["faults"];
     assert_eq!(f["io_read_failures"], 300, "{f}");

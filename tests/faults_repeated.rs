@@ -9,54 +9,13 @@
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, Scratch};
-
-fn start(dir: &Scratch, seconds: &str) -> (std::process::Child, String) {
-    let r = dir.path("run").to_str().unwrap().to_string();
-    let c = Command::new(bin("trms"))
-        .args([
-            "run",
-            "--scenario",
-            "stabilize-loe",
-            "--mode",
-            "realtime",
-            "--duration",
-            seconds,
-            "--out",
-            &r,
-            "--json",
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    (c, r)
-}
-
-fn inject(r: &str, args: &[&str]) {
-    let mut cmd = Command::new(bin("trms"));
-    cmd.arg("inject").args(args);
-    if args[0] != "hog" {
-        cmd.args(["--run", r]);
-    }
-    let o = cmd.output().unwrap();
-    assert!(
-        o.status.success(),
-        "inject {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
-fn finish(c: std::process::Child) -> serde_json::Value {
-    let out = c.wait_with_output().unwrap();
-    assert!(out.status.success(), "the run failed");
-    serde_json::from_slice(&out.stdout).unwrap()
-}
+use trms_system_tests::{bin, finish_run as finish, inject, start_run, Scratch};
 
 #[test]
 fn ten_controller_kills() {
     let dir = Scratch::new("kill10");
-    let (c, r) = start(&dir, "15");
+    let r = dir.path("run");
+    let c = start_run(&r, "stabilize-loe", "15", None);
     // Irregular instants (ms between kills), so the kills land on arbitrary ticks.
     for wait in [1500, 1130, 970, 1210, 1050, 890, 1170, 1010, 1290, 930] {
         std::thread::sleep(Duration::from_millis(wait));
@@ -90,7 +49,8 @@ fn ten_controller_kills() {
 #[test]
 fn cpu_hog_on_both_cores() {
     let dir = Scratch::new("hog");
-    let (c, r) = start(&dir, "6");
+    let r = dir.path("run");
+    let c = start_run(&r, "stabilize-loe", "6", None);
     std::thread::sleep(Duration::from_millis(2000));
     inject(&r, &["hog", "--cpus", "2", "--for", "2000"]);
     let s = finish(c);

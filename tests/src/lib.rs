@@ -137,3 +137,57 @@ impl Drop for Guard {
         }
     }
 }
+
+/// Starts `trms run --mode realtime --json` of `scenario` for `seconds` into `run_dir`
+/// (with `--config FILE` if given), stopped by the guard if the test ends first.
+pub fn start_run(
+    run_dir: &std::path::Path,
+    scenario: &str,
+    seconds: &str,
+    config: Option<&std::path::Path>,
+) -> Guard {
+    let mut cmd = Command::new(bin("trms"));
+    cmd.args(["run", "--scenario", scenario, "--mode", "realtime"])
+        .args(["--duration", seconds, "--json"])
+        .arg("--out")
+        .arg(run_dir)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped());
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    Guard(Some(cmd.spawn().expect("start trms run")))
+}
+
+/// `trms inject ARGS --run RUN_DIR` (once the run's services are up); `hog` takes no run.
+pub fn inject(run_dir: &std::path::Path, args: &[&str]) {
+    for _ in 0..100 {
+        if run_dir.join("pids.json").exists() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let mut cmd = Command::new(bin("trms"));
+    cmd.arg("inject").args(args);
+    if args.first() != Some(&"hog") {
+        cmd.arg("--run").arg(run_dir);
+    }
+    let o = cmd.output().expect("trms inject");
+    assert!(
+        o.status.success(),
+        "inject {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Waits for a run started by [`start_run`] and returns its JSON summary; the run must
+/// succeed.
+pub fn finish_run(g: Guard) -> serde_json::Value {
+    let out = g.finish();
+    assert!(
+        out.status.success(),
+        "the run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("run summary JSON")
+}

@@ -254,6 +254,19 @@ fn print_loop(r: &LoopResult, out: &Path) {
     println!("files: {}", out.display());
 }
 
+/// Where the matrix keeps one cell's files (also how `--resume` finds it).
+fn cell_dir(
+    out: &Path,
+    transport: &str,
+    wait: &str,
+    payload: usize,
+    subs: usize,
+    rate: f64,
+) -> PathBuf {
+    out.join("cells")
+        .join(format!("{transport}-{wait}-{payload}B-{subs}subs-{rate}Hz"))
+}
+
 const PAYLOADS: [usize; 3] = [64, 4096, 65536];
 const SUBSCRIBERS: [usize; 2] = [0, 8];
 
@@ -293,14 +306,14 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
             s.extra_subscribers,
             s.rate_hz
         ));
-        let dir = out.join("cells").join(format!(
-            "{}-{}-{}B-{}subs-{}Hz",
+        let dir = cell_dir(
+            &out,
             s.transport.name(),
             s.wait.name(),
             s.payload_bytes,
             s.extra_subscribers,
-            s.rate_hz
-        ));
+            s.rate_hz,
+        );
         if a.resume {
             if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
                 // Only a cell measured with this run's duration counts as done.
@@ -370,10 +383,7 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
                 .iter()
                 .filter(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
             {
-                let dir = out.join("cells").join(format!(
-                    "{}-{}-{}B-{}subs-{}Hz",
-                    c.transport, c.wait, c.payload_bytes, c.extra_subscribers, c.rate
-                ));
+                let dir = cell_dir(&out, &c.transport, &c.wait, p, subs, c.rate);
                 series.push((
                     format!("{}/{}", c.transport, c.wait),
                     plot::read_hgrm(&dir.join("e2e.hgrm")),
@@ -383,10 +393,7 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
                 .iter()
                 .find(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
             {
-                let dir = out.join("cells").join(format!(
-                    "{}-{}-{}B-{}subs-{}Hz",
-                    t.transport, t.wait, t.payload_bytes, t.extra_subscribers, t.rate
-                ));
+                let dir = cell_dir(&out, &t.transport, &t.wait, p, subs, t.rate);
                 series.push((
                     "raw timer".into(),
                     plot::read_hgrm(&dir.join("raw_timer.hgrm")),
