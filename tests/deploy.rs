@@ -230,7 +230,11 @@ fn units_apply_the_stacks_supervision_policy_and_share_one_sandbox() {
         let t = unit(&format!("trms-{svc}.service"));
         assert_eq!(value(&t, "Type"), "notify", "{svc}");
         assert_eq!(value(&t, "Restart"), "on-failure", "{svc}");
-        assert_eq!(value(&t, "RestartPreventExitStatus"), "2", "{svc}: config errors");
+        assert_eq!(
+            value(&t, "RestartPreventExitStatus"),
+            "2",
+            "{svc}: config errors"
+        );
         assert_eq!(
             value(&t, "StartLimitBurst"),
             d.max_restarts.to_string(),
