@@ -331,10 +331,9 @@ fn gather(
         }
         fan.expected += 3 * cycles;
     }
-    let subs = spec.extra_subscribers as u64;
-    // Each sender counts one drop per receiver it could not reach: the loop's own receiver
-    // shows up as missing/gaps, so only the part beyond that is the passive subscribers'.
-    fan.send_dropped = if subs > 0 {
+    // Each sender counts one drop per receiver it could not reach (reported with fan-out only:
+    // without passive subscribers a drop is the loop's own, already a missed tick).
+    fan.send_dropped = if spec.extra_subscribers > 0 {
         c(&plant, "send_dropped") + c(&obs, "send_dropped") + c(&ctl, "send_dropped")
     } else {
         0
@@ -392,6 +391,5 @@ fn gather(
             0.0
         },
     };
-    let _ = subs;
     Ok(LoopRun { result, hist })
 }

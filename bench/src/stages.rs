@@ -521,16 +521,11 @@ fn relay<I: Pod + Stamped, O: Pod>(
 /// A passive subscriber of all three topics: drains them once a millisecond, never woken
 /// by the publishers, and counts what it got and what it lost.
 fn passive(spec: &LoopSpec, ctx: &mut Context, i: usize) -> Result<(), StageError> {
-    let mut subs: Vec<(Box<dyn Subscribe>, usize, usize)> = Vec::new();
+    let mut subs: Vec<(Hop, Box<dyn Subscribe>, usize)> = Vec::new();
     for hop in Hop::ALL {
         let len = message_len(spec, hop);
-        let sample = match hop {
-            Hop::Measurement => std::mem::size_of::<MeasurementV1>(),
-            Hop::Estimate => std::mem::size_of::<EstimateV1>(),
-            Hop::Command => std::mem::size_of::<CommandV1>(),
-        };
         let rx = transport::subscriber(spec, ctx, hop, Receiver::Passive(i), len, false)?;
-        subs.push((rx, len, sample));
+        subs.push((hop, rx, len));
     }
     let role = Role::Passive(i);
     transport::mark_ready(spec, &role.name())?;
@@ -547,20 +542,20 @@ fn passive(spec: &LoopSpec, ctx: &mut Context, i: usize) -> Result<(), StageErro
         next += 1_000_000;
         sleep_until(next);
         let mut any = false;
-        for (j, (rx, len, sample)) in subs.iter_mut().enumerate() {
-            let (len, sample) = (*len, *sample);
+        for (j, (hop, rx, len)) in subs.iter_mut().enumerate() {
+            let (hop, len) = (*hop, *len);
             loop {
                 let mut seq: Option<u64> = None;
                 let got = rx.try_receive(&mut |m: &[u8]| {
-                    // Every sample type starts with its Stamp.
-                    let s = (m.len() == len && m.len() >= 8)
-                        .then(|| u64::from_ne_bytes(m[..8].try_into().expect("8 bytes")));
-                    let whole =
-                        s.is_some_and(|s| len == sample || m[m.len() - 1] == wire::fill_byte(s));
-                    seq = if whole { s } else { None };
-                    if !whole {
-                        corrupt += 1;
-                    }
+                    // The same whole-message check as the loop's stages.
+                    seq = match hop {
+                        Hop::Measurement => {
+                            wire::read::<MeasurementV1>(m, len).map(|s| s.stamp.seq)
+                        }
+                        Hop::Estimate => wire::read::<EstimateV1>(m, len).map(|s| s.stamp.seq),
+                        Hop::Command => wire::read::<CommandV1>(m, len).map(|s| s.stamp.seq),
+                    };
+                    corrupt += u64::from(seq.is_none());
                 })?;
                 if !got {
                     break;
