@@ -85,7 +85,9 @@ fn controller_deaths_and_rogue_commands() {
     let mut seqs = Vec::new();
     for name in ["trajectory.csv", "trajectory.1.csv"] {
         let text = std::fs::read_to_string(run.join(name)).unwrap();
-        // A row cut short by the kill has fewer fields: skip it, as `trms run` does.
+        // A row cut short by the kill lacks its newline (and maybe fields): skip it, as
+        // `trms run` does.
+        let text = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
         seqs.extend(
             text.lines()
                 .skip(1)

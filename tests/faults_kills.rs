@@ -44,10 +44,10 @@ fn segments(run: &Path) -> Vec<Vec<u64>> {
         if !p.exists() {
             break;
         }
-        let mut r = csv::ReaderBuilder::new()
-            .flexible(true)
-            .from_path(&p)
-            .unwrap();
+        // Only newline-terminated rows are whole (as `trms run` counts them).
+        let text = std::fs::read(&p).unwrap();
+        let text = &text[..text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1)];
+        let mut r = csv::ReaderBuilder::new().flexible(true).from_reader(text);
         let h = r.headers().unwrap().clone();
         let col = h.iter().position(|h| h == "seq").expect("seq column");
         // A killed logger may leave its last row cut short: only that one may be.

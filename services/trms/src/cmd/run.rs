@@ -289,11 +289,15 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             break;
         }
         segments += 1;
-        let mut rd = csv::Reader::from_path(&traj)?;
+        // A killed logger may leave its last row cut short, possibly right after a comma (then
+        // it even has all its fields): only newline-terminated rows count.
+        let text = std::fs::read(&traj)?;
+        let whole = text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
+        let mut rd = csv::Reader::from_reader(&text[..whole]);
         for r in rd.deserialize() {
             match r {
                 Ok(r) => rows.push(r),
-                Err(_) => break, // a row cut short by a kill
+                Err(_) => break, // damaged: nothing after it is trusted
             }
         }
         if let Ok(v) = read_json(&out.join(format!("logger{suffix}.json"))) {
