@@ -218,11 +218,12 @@ fn a_logger_on_a_full_disk_never_affects_the_loop() {
     }
     assert_eq!(s["cycles"], 5001);
     assert_eq!(f["invalid_commands_applied"], 0);
-    // The plant never waits for the logger: a loop held up by the disk would miss most ticks
-    // after the disk filled; this VM's own stalls cost a few (measured: 0-10).
+    // The plant never waits for the logger: a loop held up by the disk would miss most of the
+    // ~4,000 ticks after the disk filled; this VM's own stalls cost some (measured 0-10 in
+    // quiet minutes, 238 once on a clean-clone CI run), so the bound is 10 % of the ticks.
     let missing = s["plant"]["missing_commands"].as_u64().unwrap();
     assert!(
-        missing < 50,
+        missing < 500,
         "{missing} commands missing: the loop noticed the disk"
     );
     let l = &s["logger"];
