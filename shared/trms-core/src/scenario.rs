@@ -4,7 +4,9 @@
 //! 0.645 N needed to hold level pitch; the largest loss at which pitch 0 stays reachable is
 //! about 22 %. So `stabilize-loe` runs the paper's fault at a feasible 20 %, and
 //! `stabilize-loe-50` runs the paper's 50 % for 15 s and then ends it, to show the loop
-//! saturating cleanly, settling where physics allows and recovering.
+//! saturating cleanly, settling where physics allows and recovering. `stabilize` holds level
+//! with no fault at all: the quiet background that process-level fault injection needs (a
+//! scheduled thrust loss would be one more fault inside every measured recovery).
 
 use crate::axes::Axes;
 use crate::model::{Model, RateState};
@@ -15,6 +17,7 @@ use crate::reference::Shape;
 pub enum ScenarioName {
     Square,
     Sine,
+    Stabilize,
     StabilizeLoe,
     StabilizeLoe50,
     ExpSine,
@@ -22,9 +25,10 @@ pub enum ScenarioName {
 }
 
 impl ScenarioName {
-    pub const ALL: [ScenarioName; 6] = [
+    pub const ALL: [ScenarioName; 7] = [
         ScenarioName::Square,
         ScenarioName::Sine,
+        ScenarioName::Stabilize,
         ScenarioName::StabilizeLoe,
         ScenarioName::StabilizeLoe50,
         ScenarioName::ExpSine,
@@ -34,6 +38,7 @@ impl ScenarioName {
         match self {
             ScenarioName::Square => "square",
             ScenarioName::Sine => "sine",
+            ScenarioName::Stabilize => "stabilize",
             ScenarioName::StabilizeLoe => "stabilize-loe",
             ScenarioName::StabilizeLoe50 => "stabilize-loe-50",
             ScenarioName::ExpSine => "exp-sine",
@@ -97,6 +102,7 @@ impl Scenario {
                 paper_x0(0.0),
                 Faults::default(),
             ),
+            ScenarioName::Stabilize => (zero, paper_x0(0.5), Faults::default()),
             ScenarioName::StabilizeLoe => (
                 zero,
                 paper_x0(0.5),

@@ -174,3 +174,23 @@ fn ideal_measurement_is_not_worse_on_yaw() {
         real.error_index.h
     );
 }
+
+#[test]
+fn stabilize_is_stabilize_loe_without_its_fault() {
+    let (_, plain) = run(ScenarioName::Stabilize, LawKind::SmdoSmc);
+    let (_, loe) = run(ScenarioName::StabilizeLoe, LawKind::SmdoSmc);
+    // Identical up to the loss (the fault is the only difference) ...
+    let before = |r: &&TickRecord| r.t_s < 20.0;
+    assert!(plain
+        .iter()
+        .filter(before)
+        .zip(loe.iter().filter(before))
+        .all(|(a, b)| a.truth == b.truth && a.applied == b.applied));
+    // ... and after it the beam keeps holding level (measured: max 0.046 rad over 20-50 s,
+    // the tail of the slow pitch swing the hover's flat thrust map leaves; mean 0.009 rad
+    // over 40-50 s).
+    let worst = pitch(&plain, 20.0, 50.0).map(f64::abs).fold(0.0, f64::max);
+    let settled = mean(pitch(&plain, 40.0, 50.0).map(f64::abs));
+    assert!(worst < 0.05, "max |pitch| over 20-50 s: {worst}");
+    assert!(settled < 0.03, "mean |pitch| over 40-50 s: {settled}");
+}
