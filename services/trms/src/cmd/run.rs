@@ -457,9 +457,17 @@ struct FaultReport {
     per_episode: Vec<Value>,
 }
 
+/// How far back the pre-fault band looks. The loop's slowest mode near hover is a pitch swing
+/// of ~2.3 s period (measured on `stabilize`, 5-15 s); a shorter window taken in its trough
+/// gives a band the fault-free loop itself leaves (a 1 s window did, and reported 1.19 s of
+/// "recovery" that was the swing).
+const BAND_WINDOW_S: f64 = 3.0;
+
 /// Per safe-state episode: how fast it was detected, how long it lasted, and how long the
-/// loop took after it to bring the error back inside the band it held in the second before
-/// the fault (plus 0.02 rad).
+/// loop took after it to bring the error back inside the band it held before the fault
+/// (its largest error over [`BAND_WINDOW_S`], never reaching back into the previous
+/// episode, plus 0.02 rad; an episode less than a second after the previous one keeps that
+/// one's band).
 fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
     let eps = plant["episodes"].as_array().cloned().unwrap_or_default();
     let at = |k: u64| {
@@ -473,39 +481,83 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             .max((r.ref_raw_v - r.a_v_true).abs())
     };
     let ticks_per_s = (1.0 / dt).round() as u64;
-    let mut md = String::from("# Fault report\n\n| # | cause | last valid tick | detection [ticks] | safe state [ticks] | recovery [s] |\n|---|---|---|---|---|---|\n");
+    let window = (BAND_WINDOW_S / dt).round() as u64;
+    let mut md = String::from("# Fault report\n\n| # | cause | last valid tick | detection [ticks] | safe state [ticks] | band [rad] | worst after [rad] | recovery [s] | settled [s] |\n|---|---|---|---|---|---|---|---|---|\n");
+    // Where the previous episode ended (its exit, or its entry if it never ended).
+    let (mut prev_end, mut prev_band) = (0u64, 0.0f64);
     let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
     let mut unrecovered = 0;
+    let (mut settle, mut unsettled) = (Vec::new(), 0);
     let mut per_episode = Vec::new();
     for (n, e) in eps.iter().enumerate() {
         let last = e["last_valid_tick"].as_u64().unwrap_or(0);
         let d = e["detection_ticks"].as_u64().unwrap_or(0);
         det.push(d);
         let exit = e["exit_tick"].as_u64();
-        let band = (last.saturating_sub(ticks_per_s)..last)
-            .filter_map(at)
-            .map(err)
-            .fold(0.0, f64::max)
-            + 0.02;
+        let from = last.saturating_sub(window).max(prev_end).min(last);
+        let own = (from..last).filter_map(at).map(err).fold(0.0, f64::max) + 0.02;
+        // Less than a second since the previous episode: the loop was still recovering from
+        // it, so this one is judged against the band that one was.
+        let band = if last - from < ticks_per_s {
+            own.max(prev_band)
+        } else {
+            own
+        };
+        prev_band = band;
+        prev_end = exit.unwrap_or(e["entry_tick"].as_u64().unwrap_or(last));
         let recovery = exit.and_then(|x| {
             (x..x + 30 * ticks_per_s)
                 .find(|k| at(*k).is_some_and(|r| err(r) <= band))
                 .map(|k| (k - x) as f64 * dt)
         });
+        // Back and staying back: the first tick from which the error stays inside the band
+        // for a second (or until the next episode, or the end of the log).
+        let hold_end = eps
+            .get(n + 1)
+            .and_then(|e| e["last_valid_tick"].as_u64())
+            .unwrap_or(u64::MAX)
+            .min(rows.last().map_or(0, |r| r.seq + 1));
+        let settled = exit.and_then(|x| {
+            let limit = (x + 30 * ticks_per_s).min(hold_end);
+            let mut streak = x;
+            for k in x..limit {
+                if at(k).is_some_and(|r| err(r) > band) {
+                    streak = k + 1;
+                } else if k + 1 - streak >= ticks_per_s {
+                    return Some((streak - x) as f64 * dt);
+                }
+            }
+            // The next episode (or the log's end) came first: inside the band until then.
+            (limit == hold_end && streak < limit).then(|| (streak - x) as f64 * dt)
+        });
+        match settled {
+            Some(s) => settle.push(s),
+            None => unsettled += 1,
+        }
+        // The largest error from the fault to one second after the exit: how far it went.
+        let worst = (last..exit.map_or(last, |x| x + ticks_per_s))
+            .filter_map(at)
+            .map(err)
+            .fold(0.0, f64::max);
         match recovery {
             Some(r) => rec.push(r),
             None => unrecovered += 1,
         }
-        per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "recovery_s": recovery}));
+        per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "band_rad": band, "band_from_tick": from, "worst_error_rad": worst, "recovery_s": recovery, "settled_s": settled}));
         let safe = exit.map_or("to the end".to_string(), |x| {
             (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
         });
-        let r = recovery.map_or("not within 30 s".to_string(), |r| format!("{r:.3}"));
+        let secs = |v: Option<f64>| v.map_or("not within 30 s".to_string(), |r| format!("{r:.3}"));
+        let (r, st) = (secs(recovery), secs(settled));
         let cause = e["cause"].as_str().unwrap_or("commands");
-        md += &format!("| {} | {cause} | {last} | {d} | {safe} | {r} |\n", n + 1);
+        md += &format!(
+            "| {} | {cause} | {last} | {d} | {safe} | {band:.3} | {worst:.3} | {r} | {st} |\n",
+            n + 1
+        );
     }
     det.sort_unstable();
     rec.sort_by(f64::total_cmp);
+    settle.sort_by(f64::total_cmp);
     let pct = |v: &[f64], p: f64| {
         if v.is_empty() {
             f64::NAN
@@ -514,12 +566,13 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
         }
     };
     let detf: Vec<f64> = det.iter().map(|d| *d as f64).collect();
-    md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery: p50 {:.3} s, max {:.3} s, {} episode(s) not recovered.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered);
+    md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery (first back in the band): p50 {:.3} s, max {:.3} s, {} episode(s) not recovered. Settled (back and staying for 1 s): p50 {:.3} s, max {:.3} s, {} not settled.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered, pct(&settle, 0.5), pct(&settle, 1.0), unsettled);
     FaultReport {
         markdown: md,
         episodes: eps.len(),
         detection: json!({"p50": pct(&detf, 0.5), "max": pct(&detf, 1.0)}),
-        recovery: json!({"p50": pct(&rec, 0.5), "max": pct(&rec, 1.0), "unrecovered": unrecovered}),
+        recovery: json!({"p50": pct(&rec, 0.5), "max": pct(&rec, 1.0), "unrecovered": unrecovered,
+            "settled_p50": pct(&settle, 0.5), "settled_max": pct(&settle, 1.0), "unsettled": unsettled}),
         per_episode,
     }
 }
