@@ -220,6 +220,7 @@ fn run() -> i32 {
     let mut in_safe_state = resume.is_some();
     let mut recovering = false;
     let ramp = cfg.stack.safe_ramp_per_s * dt;
+    let ramp_down = cfg.stack.safe_ramp_down_per_s * dt;
     let timeout = Duration::from_millis(cfg.stack.lockstep_timeout_ms);
     let mut prev_sched = t0 + first * period_ns;
     let mut ticks = base.ticks;
@@ -330,7 +331,7 @@ fn run() -> i32 {
             }
             if in_safe_state {
                 // Rotors ramped to zero.
-                applied = slew(applied, Axes::splat(0.0), ramp);
+                applied = slew(applied, Axes::splat(0.0), ramp_down);
             }
         }
         // Defence in depth: whatever happened above, a non-finite or out-of-range duty is

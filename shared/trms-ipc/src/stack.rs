@@ -75,7 +75,7 @@ impl Default for Supervision {
         Self {
             max_restarts: 20,
             window_s: 60,
-            backoff_ms: 100,
+            backoff_ms: 20,
         }
     }
 }
@@ -102,8 +102,10 @@ pub struct StackSection {
     pub lockstep_timeout_ms: u64,
     /// Consecutive ticks without a valid command before the plant enters its safe state.
     pub max_missed_commands: u32,
-    /// Slew rate of the safe-state ramps (to zero, and back to the commands), duty per s.
+    /// Slew rate back from the safe state to fresh commands, duty per s.
     pub safe_ramp_per_s: f64,
+    /// Slew rate of the rotors to zero in the safe state, duty per s.
+    pub safe_ramp_down_per_s: f64,
     /// Deadline budgets per stage, us; each histogram counts the samples over its budget.
     pub deadlines_us: Deadlines,
     /// Real-time priority of the loop thread (1-99); 0 keeps SCHED_OTHER.
@@ -138,6 +140,7 @@ impl Default for StackSection {
             // 1.5-3.2 s in 1 of ~14 episodes (the beam falls while the duty climbs back);
             // 5 duty/s gave 0 s in all 33 episodes of three 10-kill runs (2026-12-13).
             safe_ramp_per_s: 5.0,
+            safe_ramp_down_per_s: 5.0,
             deadlines_us: Deadlines::default(),
             rt_priority: 0,
             cpu: -1,
@@ -246,11 +249,15 @@ impl StackConfig {
                 "lockstep_timeout_ms and max_missed_commands must be positive".into(),
             ));
         }
-        if !(s.safe_ramp_per_s.is_finite() && s.safe_ramp_per_s > 0.0) {
-            return Err(StackConfigError::Invalid(format!(
-                "safe_ramp_per_s: must be positive, got {}",
-                s.safe_ramp_per_s
-            )));
+        for (name, rate) in [
+            ("safe_ramp_per_s", s.safe_ramp_per_s),
+            ("safe_ramp_down_per_s", s.safe_ramp_down_per_s),
+        ] {
+            if !(rate.is_finite() && rate > 0.0) {
+                return Err(StackConfigError::Invalid(format!(
+                    "{name}: must be positive, got {rate}"
+                )));
+            }
         }
         if s.rt_priority > 99 {
             return Err(StackConfigError::Invalid(format!(
