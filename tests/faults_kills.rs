@@ -105,7 +105,7 @@ fn ten_plant_kills_resume_the_run() {
         assert!(w[0].1 <= w[1].0, "resumes out of order: {windows:?}");
     }
     for (a, b) in &windows {
-        // Restart backoff (100 ms) plus start-up; a second would mean something hung.
+        // Restart backoff (20 ms) plus start-up; a second would mean something hung.
         assert!(b > a && b - a < 1500, "outage {a}..{b}");
     }
     // The run went on to its last tick, and every tick is either logged or counted.
@@ -193,8 +193,10 @@ fn ten_observer_and_ten_logger_kills() {
     );
     for w in segs.windows(2) {
         let (end, next) = (*w[0].last().unwrap(), w[1][0]);
-        // Backoff 100 ms plus start-up; the dead logger's unflushed rows are part of it.
-        assert!(next > end + 50 && next < end + 3000, "outage {end}..{next}");
+        // A real gap (a killed logger cannot have missed nothing), no longer than backoff
+        // (20 ms) plus start-up plus the dead logger's unflushed rows allow; a second would
+        // mean something hung.
+        assert!(next > end + 1 && next < end + 3000, "outage {end}..{next}");
     }
     let cycles = s["cycles"].as_u64().unwrap();
     assert_eq!(cycles, 25_001);

@@ -1,8 +1,9 @@
 //! Repeated faults (Setup -> Fault -> Expected recovery -> Invariant), each in one realtime run:
 //!
-//! - SIGKILL of the controller 10 times at irregular instants: the plant is in its safe state
-//!   within 3 ticks every time, the supervisor restarts the controller every time, nothing
-//!   invalid is applied, the observer and logger never crash.
+//! - SIGKILL of the controller 10 times at irregular instants ~3 s apart: the plant is in its
+//!   safe state within 3 ticks every time, the supervisor restarts the controller every time,
+//!   tracking is back in its pre-fault band within 1 s, nothing invalid is applied, the
+//!   observer and logger never crash.
 //! - A CPU hog on both cores for 2 s: the loop degrades (misses) but nothing crashes and
 //!   nothing invalid is applied.
 //! - Malformed configurations: every service refuses to start with one line and exit 2.
@@ -11,13 +12,25 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 use trms_system_tests::{bin, finish_run as finish, inject, start_run, Scratch};
 
+/// One scenario at a time: each run's timing is its own (a CPU hog in a parallel test would be
+/// a second, unannounced fault in the kill run).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn ten_controller_kills() {
+    let _one = serial();
     let dir = Scratch::new("kill10");
     let r = dir.path("run");
-    let c = start_run(&r, "stabilize-loe", "15", None);
-    // Irregular instants (ms between kills), so the kills land on arbitrary ticks.
-    for wait in [1500, 1130, 970, 1210, 1050, 890, 1170, 1010, 1290, 930] {
+    // `stabilize`: level hold with no scheduled fault, so each recovery is the kill's alone.
+    let c = start_run(&r, "stabilize", "35", None);
+    // Irregular instants (ms between kills), so the kills land on arbitrary ticks; ~3 s
+    // apart, so that each band (the error over the 3 s before a kill) is the loop's own and
+    // not the previous kill's recovery.
+    for wait in [5500, 3130, 2770, 3210, 2850, 2690, 3170, 2810, 3290, 2730] {
         std::thread::sleep(Duration::from_millis(wait));
         inject(&r, &["kill", "controller"]);
     }
@@ -29,10 +42,9 @@ fn ten_controller_kills() {
     assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
     assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
     assert_eq!(f["invalid_commands_applied"], 0, "{f}");
-    // Tracking resumed within 1 s of each restart (error back inside the band it held in the
-    // second before the kill), for every kill after the initial transient (the beam rises
-    // from its rest pitch to level in the first ~4 s; a kill during that climb has no steady
-    // band to return to: measured 3.2 s once).
+    // Tracking resumed within 1 s of each restart (error back inside the band it held before
+    // the kill), for every kill after the initial transient (the beam rises from pitch -0.5
+    // to level in the first ~4 s; a kill during that climb has no steady band to return to).
     let eps = f["per_episode"].as_array().expect("per_episode");
     let mut judged = 0;
     for e in eps {
@@ -42,12 +54,21 @@ fn ten_controller_kills() {
         judged += 1;
         let r = e["recovery_s"].as_f64();
         assert!(r.is_some_and(|r| r <= 1.0), "recovery {r:?} after {e}");
+        // Back and staying back for a second: within 1 s in ~97 % of kills here, up to 1.85 s
+        // measured (the beam sags while the main rotor, lag 1.43 s, spins back up near hover);
+        // a regression guard at 3 s. Null: the next episode came first.
+        let settled = e["settled_s"].as_f64();
+        assert!(
+            settled.is_none_or(|s| s <= 3.0),
+            "settled {settled:?} after {e}"
+        );
     }
-    assert!(judged >= 5, "{eps:?}");
+    assert!(judged >= 9, "{eps:?}");
 }
 
 #[test]
 fn cpu_hog_on_both_cores() {
+    let _one = serial();
     let dir = Scratch::new("hog");
     let r = dir.path("run");
     let c = start_run(&r, "stabilize-loe", "6", None);
@@ -64,6 +85,7 @@ fn cpu_hog_on_both_cores() {
 
 #[test]
 fn services_refuse_malformed_configs() {
+    let _one = serial();
     let dir = Scratch::new("badcfg");
     for (text, needle) in [
         ("[stack]\nmode = \"warp\"\n", "warp"),
