@@ -475,10 +475,14 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             .ok()
             .map(|i| &rows[i])
     };
+    // The true angles where the plant knows them (simulator), the measured ones on a rig.
     let err = |r: &TrajectoryRow| {
-        (r.ref_raw_h - r.a_h_true)
-            .abs()
-            .max((r.ref_raw_v - r.a_v_true).abs())
+        let (h, v) = if r.a_h_true.is_finite() && r.a_v_true.is_finite() {
+            (r.a_h_true, r.a_v_true)
+        } else {
+            (r.a_h, r.a_v)
+        };
+        (r.ref_raw_h - h).abs().max((r.ref_raw_v - v).abs())
     };
     let ticks_per_s = (1.0 / dt).round() as u64;
     let window = (BAND_WINDOW_S / dt).round() as u64;
@@ -487,7 +491,7 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
     let (mut prev_end, mut prev_band) = (0u64, 0.0f64);
     let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
     let mut unrecovered = 0;
-    let (mut settle, mut unsettled) = (Vec::new(), 0);
+    let (mut settle, mut unsettled, mut interrupted) = (Vec::new(), 0, 0);
     let mut per_episode = Vec::new();
     for (n, e) in eps.iter().enumerate() {
         let last = e["last_valid_tick"].as_u64().unwrap_or(0);
@@ -498,8 +502,8 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
         let own = (from..last).filter_map(at).map(err).fold(0.0, f64::max) + 0.02;
         // Less than a second since the previous episode: the loop was still recovering from
         // it, so this one is judged against the band that one was.
-        let band = if last - from < ticks_per_s {
-            own.max(prev_band)
+        let band = if n > 0 && last - from < ticks_per_s {
+            prev_band
         } else {
             own
         };
@@ -530,8 +534,12 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             // The next episode (or the log's end) came first: inside the band until then.
             (limit == hold_end && streak < limit).then(|| (streak - x) as f64 * dt)
         });
+        // Not settled because the next episode came first (a VM stall right after a restart)
+        // is not the same finding as not settled within 30 s.
+        let cut = settled.is_none() && exit.is_some_and(|x| hold_end < x + 30 * ticks_per_s);
         match settled {
             Some(s) => settle.push(s),
+            None if cut => interrupted += 1,
             None => unsettled += 1,
         }
         // The largest error from the fault to one second after the exit: how far it went.
@@ -543,12 +551,17 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             Some(r) => rec.push(r),
             None => unrecovered += 1,
         }
-        per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "band_rad": band, "band_from_tick": from, "worst_error_rad": worst, "recovery_s": recovery, "settled_s": settled}));
+        per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "band_rad": band, "band_from_tick": from, "worst_error_rad": worst, "recovery_s": recovery, "settled_s": settled, "settling_cut_by_next_episode": cut}));
         let safe = exit.map_or("to the end".to_string(), |x| {
             (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
         });
         let secs = |v: Option<f64>| v.map_or("not within 30 s".to_string(), |r| format!("{r:.3}"));
-        let (r, st) = (secs(recovery), secs(settled));
+        let r = secs(recovery);
+        let st = if cut {
+            "next episode first".to_string()
+        } else {
+            secs(settled)
+        };
         let cause = e["cause"].as_str().unwrap_or("commands");
         md += &format!(
             "| {} | {cause} | {last} | {d} | {safe} | {band:.3} | {worst:.3} | {r} | {st} |\n",
@@ -566,13 +579,130 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
         }
     };
     let detf: Vec<f64> = det.iter().map(|d| *d as f64).collect();
-    md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery (first back in the band): p50 {:.3} s, max {:.3} s, {} episode(s) not recovered. Settled (back and staying for 1 s): p50 {:.3} s, max {:.3} s, {} not settled.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered, pct(&settle, 0.5), pct(&settle, 1.0), unsettled);
+    md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery (first back in the band): p50 {:.3} s, max {:.3} s, {} episode(s) not recovered. Settled (back and staying for 1 s): p50 {:.3} s, max {:.3} s, {} not settled within 30 s, {} cut short by the next episode.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered, pct(&settle, 0.5), pct(&settle, 1.0), unsettled, interrupted);
     FaultReport {
         markdown: md,
         episodes: eps.len(),
         detection: json!({"p50": pct(&detf, 0.5), "max": pct(&detf, 1.0)}),
         recovery: json!({"p50": pct(&rec, 0.5), "max": pct(&rec, 1.0), "unrecovered": unrecovered,
-            "settled_p50": pct(&settle, 0.5), "settled_max": pct(&settle, 1.0), "unsettled": unsettled}),
+            "settled_p50": pct(&settle, 0.5), "settled_max": pct(&settle, 1.0), "unsettled": unsettled,
+            "settling_cut_by_next_episode": interrupted}),
         per_episode,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 1 kHz log with pitch error `e(k)` on every tick (yaw on target).
+    fn rows(n: u64, e: impl Fn(u64) -> f64) -> Vec<TrajectoryRow> {
+        let header = "t,seq,ref_raw_h,ref_raw_v,ref_h,ref_v,a_h,a_v,a_h_true,a_v_true,omega_h_true,omega_v_true,omega_h_est,omega_v_est,u_hh_est,u_vv_est,dist_h,dist_v,delta1_h,delta1_v,U_h,U_v,cmd_h,cmd_v";
+        let zeros = vec!["0"; 24].join(",");
+        let text = format!("{header}\n{zeros}\n");
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        let base: TrajectoryRow = r.deserialize().next().unwrap().unwrap();
+        (0..n)
+            .map(|k| TrajectoryRow {
+                seq: k,
+                t: k as f64 * 1e-3,
+                a_v: e(k),
+                a_v_true: e(k),
+                ..base
+            })
+            .collect()
+    }
+
+    fn plant(eps: &[(u64, u64)]) -> Value {
+        let eps: Vec<Value> = eps
+            .iter()
+            .map(|&(last, exit)| json!({"last_valid_tick": last, "entry_tick": last + 3, "detection_ticks": 3, "exit_tick": exit, "cause": "commands"}))
+            .collect();
+        json!({ "episodes": eps })
+    }
+
+    /// A slow swing the fault-free loop makes (error 0-0.08 rad, 2.3 s period): a kill just
+    /// after its trough has nothing to recover from, but the error rises to the peak within
+    /// the next second. A band over the last second alone (0.073 rad here) would call that
+    /// rise an unsettled recovery.
+    #[test]
+    fn the_band_spans_the_slow_swing() {
+        let swing = |k: u64| 0.04 * (1.0 + (2.0 * std::f64::consts::PI * k as f64 / 2300.0).sin());
+        let log = rows(20_000, swing);
+        let trough = 1725 + 4 * 2300;
+        let rep = fault_report(&plant(&[(trough + 300, trough + 350)]), &log, 1e-3);
+        let e = &rep.per_episode[0];
+        assert!((e["band_rad"].as_f64().unwrap() - 0.10).abs() < 1e-3, "{e}");
+        assert_eq!(e["recovery_s"].as_f64(), Some(0.0), "{e}");
+        assert_eq!(e["settled_s"].as_f64(), Some(0.0), "{e}");
+    }
+
+    #[test]
+    fn recovery_is_first_return_and_settling_is_staying() {
+        // Steady 0.01 rad; after the fault 0.2 rad until 1.5 s past the exit, then back, with
+        // one excursion at +0.3 s in between that already re-enters the band.
+        let exit = 8_000;
+        let log = rows(20_000, |k| {
+            if (exit..exit + 1500).contains(&k) && k != exit + 300 {
+                0.2
+            } else {
+                0.01
+            }
+        });
+        let rep = fault_report(&plant(&[(7_900, exit)]), &log, 1e-3);
+        let e = &rep.per_episode[0];
+        assert!((e["band_rad"].as_f64().unwrap() - 0.03).abs() < 1e-9, "{e}");
+        assert!(
+            (e["recovery_s"].as_f64().unwrap() - 0.3).abs() < 1e-9,
+            "{e}"
+        );
+        assert!((e["settled_s"].as_f64().unwrap() - 1.5).abs() < 1e-9, "{e}");
+        assert!(
+            (e["worst_error_rad"].as_f64().unwrap() - 0.2).abs() < 1e-9,
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_next_episode_cuts_settling_short_and_inherits_the_band() {
+        let log = rows(20_000, |k| {
+            if (8_000..8_400).contains(&k) {
+                0.2
+            } else {
+                0.01
+            }
+        });
+        // The second episode starts 200 ticks after the first one's exit, inside its sag.
+        let rep = fault_report(&plant(&[(7_900, 8_000), (8_200, 8_250)]), &log, 1e-3);
+        let (a, b) = (&rep.per_episode[0], &rep.per_episode[1]);
+        assert_eq!(a["settled_s"], Value::Null, "{a}");
+        assert_eq!(a["settling_cut_by_next_episode"], true, "{a}");
+        // Its own window (8000..8200) is all sag; it keeps the first one's band instead.
+        assert_eq!(b["band_rad"], a["band_rad"], "{b}");
+        assert!(
+            (b["settled_s"].as_f64().unwrap() - 0.15).abs() < 1e-9,
+            "{b}"
+        );
+        assert!(rep.markdown.contains("next episode first"));
+    }
+
+    #[test]
+    fn measured_angles_stand_in_for_truth_on_a_rig() {
+        let mut log = rows(12_000, |k| {
+            if (8_000..8_500).contains(&k) {
+                0.2
+            } else {
+                0.01
+            }
+        });
+        for r in &mut log {
+            (r.a_h_true, r.a_v_true) = (f64::NAN, f64::NAN);
+        }
+        let rep = fault_report(&plant(&[(7_900, 8_000)]), &log, 1e-3);
+        let e = &rep.per_episode[0];
+        assert!(
+            (e["recovery_s"].as_f64().unwrap() - 0.5).abs() < 1e-9,
+            "{e}"
+        );
     }
 }
