@@ -64,6 +64,13 @@ fn ten_controller_kills() {
         );
     }
     assert!(judged >= 9, "{eps:?}");
+    // The fault report, with its recovery plot.
+    let md = std::fs::read_to_string(r.join("faults.md")).unwrap();
+    assert!(
+        md.contains("| settled [s] |") && md.contains("faults.png"),
+        "{md}"
+    );
+    assert!(std::fs::metadata(r.join("faults.png")).unwrap().len() > 10_000);
 }
 
 #[test]

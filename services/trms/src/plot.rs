@@ -20,6 +20,9 @@ fn ensure_font() {
     });
 }
 
+/// A named line of (x, y) points.
+pub type Curve = (String, Vec<(f64, f64)>);
+
 pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,
@@ -226,12 +229,65 @@ pub fn read_hgrm(path: &Path) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Enough distinct colours for the benchmark matrix's 12 variants plus one (the raw timer
+/// is always drawn black, as the floor under everything else).
+const PALETTE: [RGBColor; 13] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+    RGBColor(227, 119, 194),
+    RGBColor(140, 86, 75),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
+    RGBColor(174, 199, 232),
+    RGBColor(255, 152, 150),
+    RGBColor(152, 223, 138),
+];
+
+/// How many episodes a recovery plot overlays (more is a tangle, and the legend one colour
+/// per episode).
+pub const RECOVERY_CURVES: usize = 8;
+
+/// Error minus its pre-fault band around each safe-state episode, against time since the
+/// safe state ended: below the dashed zero line is back inside the band, so one glance shows
+/// how deep and how long every recovery went.
+pub fn recoveries(path: &Path, title: &str, curves: &[Curve]) -> anyhow::Result<()> {
+    let mut series: Vec<Series> = curves
+        .iter()
+        .enumerate()
+        .map(|(i, (name, points))| Series {
+            name: name.clone(),
+            points: points.clone(),
+            color: PALETTE[i % PALETTE.len()],
+            dashed: false,
+        })
+        .collect();
+    let (x0, x1) = curves
+        .iter()
+        .flat_map(|c| c.1.iter().map(|p| p.0))
+        .fold((0.0, 0.0), |(a, b): (f64, f64), x| (a.min(x), b.max(x)));
+    series.push(Series {
+        name: "band".into(),
+        points: vec![(x0, 0.0), (x1, 0.0)],
+        color: REF,
+        dashed: true,
+    });
+    panels(
+        path,
+        title,
+        "time since the safe state ended [s]",
+        &[Panel {
+            y_label: "error - band [rad]".into(),
+            series,
+        }],
+    )
+}
+
 /// Latency percentile distributions (log-log), the usual HdrHistogram view.
-pub fn latency(
-    path: &Path,
-    title: &str,
-    series: &[(String, Vec<(f64, f64)>)],
-) -> anyhow::Result<()> {
+pub fn latency(path: &Path, title: &str, series: &[Curve]) -> anyhow::Result<()> {
     ensure_font();
     let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
     let e = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e}", path.display());
@@ -260,28 +316,11 @@ pub fn latency(
         .label_style(("sans-serif", 16))
         .draw()
         .map_err(e)?;
-    // Enough distinct colours for the benchmark matrix's 12 variants plus the raw timer
-    // (which is always drawn black, as the floor under everything else).
-    let colors = [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(148, 103, 189),
-        RGBColor(255, 127, 14),
-        RGBColor(23, 190, 207),
-        RGBColor(227, 119, 194),
-        RGBColor(140, 86, 75),
-        RGBColor(188, 189, 34),
-        RGBColor(127, 127, 127),
-        RGBColor(174, 199, 232),
-        RGBColor(255, 152, 150),
-        RGBColor(152, 223, 138),
-    ];
     for (i, (name, pts)) in series.iter().enumerate() {
         let c = if name.starts_with("raw timer") {
             BLACK
         } else {
-            colors[i % colors.len()]
+            PALETTE[i % PALETTE.len()]
         };
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))

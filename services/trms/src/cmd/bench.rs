@@ -128,7 +128,7 @@ fn spec(
     }
 }
 
-fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<(String, Vec<(f64, f64)>)> {
+fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<crate::plot::Curve> {
     names
         .iter()
         .map(|(file, label)| {

@@ -329,6 +329,16 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     };
     let report = fault_report(&plant, &rows, cfg.core.loop_.dt());
     std::fs::write(out.join("faults.md"), &report.markdown)?;
+    // A plot that cannot be drawn costs the plot, not the run's report.
+    if !report.curves.is_empty() {
+        if let Err(e) = crate::plot::recoveries(
+            &out.join("faults.png"),
+            &format!("{}: recovery after each safe-state episode", name.name()),
+            &report.curves,
+        ) {
+            eprintln!("warning: {e:#}");
+        }
+    }
     let lat = |v: &Value| json!({"p50": v["p50"], "p99": v["p99"], "p999": v["p999"], "max": v["max"], "count": v["count"], "deadline_misses": v["deadline_misses"]});
     let summary = json!({
         "scenario": name.name(),
@@ -387,7 +397,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         &format!("{} / {} ({mode})", name.name(), law.name()),
         &rows,
     )?;
-    let hists: Vec<(String, Vec<(f64, f64)>)> = [
+    let hists: Vec<crate::plot::Curve> = [
         "e2e",
         "wake",
         "hop-plant-observer",
@@ -455,6 +465,8 @@ struct FaultReport {
     recovery: Value,
     /// Per episode: the last valid tick before it and the recovery time (null: none within 30 s).
     per_episode: Vec<Value>,
+    /// Error minus band around the deepest episodes (the fault report's plot), time since exit.
+    curves: Vec<crate::plot::Curve>,
 }
 
 /// How far back the pre-fault band looks. The loop's slowest mode near hover is a pitch swing
@@ -492,6 +504,8 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
     let (mut det, mut rec): (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
     let mut unrecovered = 0;
     let (mut settle, mut unsettled, mut interrupted) = (Vec::new(), 0, 0);
+    // (how far past its band the episode went, its curve) for the plot.
+    let mut curves: Vec<(f64, crate::plot::Curve)> = Vec::new();
     let mut per_episode = Vec::new();
     for (n, e) in eps.iter().enumerate() {
         let last = e["last_valid_tick"].as_u64().unwrap_or(0);
@@ -551,6 +565,19 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
             Some(r) => rec.push(r),
             None => unrecovered += 1,
         }
+        if let Some(x) = exit {
+            // To 3 s after the exit, every 10th tick (the outage itself has no complete rows).
+            let pts = (last..x + 3 * ticks_per_s)
+                .step_by(10)
+                .filter_map(|k| at(k).map(|r| ((k as f64 - x as f64) * dt, err(r) - band)))
+                .collect();
+            let cause = match e["cause"].as_str() {
+                Some("commands") | None => String::new(),
+                Some(c) => format!(" {c}"),
+            };
+            let name = format!("#{} at {:.1} s{cause}", n + 1, last as f64 * dt);
+            curves.push((worst - band, (name, pts)));
+        }
         per_episode.push(json!({"cause": e["cause"], "entry_tick": e["entry_tick"], "last_valid_tick": last, "detection_ticks": d, "exit_tick": exit, "band_rad": band, "band_from_tick": from, "worst_error_rad": worst, "recovery_s": recovery, "settled_s": settled, "settling_cut_by_next_episode": cut}));
         let safe = exit.map_or("to the end".to_string(), |x| {
             (x - e["entry_tick"].as_u64().unwrap_or(x)).to_string()
@@ -580,7 +607,16 @@ fn fault_report(plant: &Value, rows: &[TrajectoryRow], dt: f64) -> FaultReport {
     };
     let detf: Vec<f64> = det.iter().map(|d| *d as f64).collect();
     md += &format!("\nDetection: p50 {} ticks, max {} ticks. Recovery (first back in the band): p50 {:.3} s, max {:.3} s, {} episode(s) not recovered. Settled (back and staying for 1 s): p50 {:.3} s, max {:.3} s, {} not settled within 30 s, {} cut short by the next episode.\n", pct(&detf, 0.5), pct(&detf, 1.0), pct(&rec, 0.5), pct(&rec, 1.0), unrecovered, pct(&settle, 0.5), pct(&settle, 1.0), unsettled, interrupted);
+    curves.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let shown = curves.len().min(crate::plot::RECOVERY_CURVES);
+    if shown > 0 {
+        md += &format!(
+            "\n![recoveries](faults.png)\n\nThe plot: error minus band around the {shown} deepest of {} episodes (below zero: inside the band).\n",
+            curves.len()
+        );
+    }
     FaultReport {
+        curves: curves.into_iter().take(shown).map(|(_, c)| c).collect(),
         markdown: md,
         episodes: eps.len(),
         detection: json!({"p50": pct(&detf, 0.5), "max": pct(&detf, 1.0)}),
