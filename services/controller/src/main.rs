@@ -18,10 +18,12 @@ use trms_ipc::timing::{now_ns, Latency, LatencySummary};
 
 #[derive(Parser)]
 struct Args {
+    /// The stack's configuration (TOML: `trms config --stack` prints every key).
     #[arg(long)]
     config: PathBuf,
-    #[arg(long)]
+    #[arg(long, help = trms_core::scenario::SCENARIO_HELP)]
     scenario: String,
+    /// Control law: smdo-smc, pid or smc.
     #[arg(long, default_value = "smdo-smc")]
     controller: String,
 }

@@ -32,9 +32,10 @@ use trms_ipc::timing::{now_ns, sleep_until, Latency, LatencySummary};
 
 #[derive(Parser)]
 struct Args {
+    /// The stack's configuration (TOML: `trms config --stack` prints every key).
     #[arg(long)]
     config: PathBuf,
-    #[arg(long)]
+    #[arg(long, help = trms_core::scenario::SCENARIO_HELP)]
     scenario: String,
     /// Simulated time, s (default: the scenario's).
     #[arg(long)]

@@ -24,6 +24,11 @@ pub enum ScenarioName {
     ExpLoad,
 }
 
+/// The `--scenario` help of every binary (clap's help must be a constant; a test keeps it
+/// complete).
+pub const SCENARIO_HELP: &str =
+    "Scenario: square, sine, stabilize, stabilize-loe, stabilize-loe-50, exp-sine, exp-load";
+
 impl ScenarioName {
     pub const ALL: [ScenarioName; 7] = [
         ScenarioName::Square,
@@ -157,5 +162,20 @@ impl Scenario {
             faults,
             duration_s: 50.0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_help_names_every_scenario() {
+        let listed: Vec<&str> = SCENARIO_HELP
+            .trim_start_matches("Scenario: ")
+            .split(", ")
+            .collect();
+        let all: Vec<&str> = ScenarioName::ALL.iter().map(|n| n.name()).collect();
+        assert_eq!(listed, all);
     }
 }

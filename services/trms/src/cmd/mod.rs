@@ -9,6 +9,7 @@ pub mod tables;
 pub mod tune;
 
 use anyhow::Context;
+
 use std::path::Path;
 use trms_core::config::Config;
 

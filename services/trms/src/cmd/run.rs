@@ -19,8 +19,9 @@ use trms_ipc::stack::{Mode, StackConfig};
 
 #[derive(Args)]
 pub struct RunArgs {
-    #[arg(long)]
+    #[arg(long, help = trms_core::scenario::SCENARIO_HELP)]
     scenario: String,
+    /// Control law: smdo-smc, pid or smc.
     #[arg(long, default_value = "smdo-smc")]
     controller: String,
     /// realtime (ticks at the configured rate) or lockstep (as fast as the loop goes).

@@ -16,8 +16,7 @@ use trms_core::Axes;
 
 #[derive(Args)]
 pub struct SimArgs {
-    /// Scenario: square, sine, stabilize-loe, stabilize-loe-50, exp-sine, exp-load.
-    #[arg(long, required_unless_present = "open_loop")]
+    #[arg(long, required_unless_present = "open_loop", help = trms_core::scenario::SCENARIO_HELP)]
     scenario: Option<String>,
     /// Control law: smdo-smc, pid or smc.
     #[arg(long, default_value = "smdo-smc")]
