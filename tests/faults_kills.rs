@@ -14,15 +14,7 @@
 
 use std::path::Path;
 use std::time::Duration;
-use trms_system_tests::{finish_run as finish, inject, start_run, Scratch};
-
-/// One stack at a time: these runs judge timing-sensitive outcomes (detection within 3
-/// ticks), and three stacks on two cores would test the VM instead.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
+use trms_system_tests::{finish_run as finish, inject, serial, start_run, Scratch};
 
 fn json(p: &Path) -> serde_json::Value {
     serde_json::from_str(

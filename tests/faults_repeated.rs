@@ -10,15 +10,7 @@
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, finish_run as finish, inject, start_run, Scratch};
-
-/// One scenario at a time: each run's timing is its own (a CPU hog in a parallel test would be
-/// a second, unannounced fault in the kill run).
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
+use trms_system_tests::{bin, finish_run as finish, inject, serial, start_run, Scratch};
 
 #[test]
 fn ten_controller_kills() {

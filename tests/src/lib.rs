@@ -191,3 +191,12 @@ pub fn finish_run(g: Guard) -> serde_json::Value {
     );
     serde_json::from_slice(&out.stdout).expect("run summary JSON")
 }
+
+/// One stack at a time within a test binary: these runs judge timing-sensitive outcomes
+/// (detection within 3 ticks, recovery), and a second stack or a CPU hog on the same two
+/// cores would be an unannounced second fault. (Each test binary has its own lock; cargo runs
+/// the binaries one after another.)
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
