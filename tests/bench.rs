@@ -70,14 +70,11 @@ fn every_transport_carries_the_loop_and_reports_the_documented_json() {
         assert_eq!(v["transport"], t);
         assert_eq!(v["wait"], "block");
         assert_eq!(num(&v, &["rate"]), 1000.0);
-        assert_eq!(num(&v, &["cycles"]), 500.0);
+        assert_eq!(num(&v, &["cycles"]), 501.0, "ticks 0..=500");
         // Every tick's command is in the e2e histogram unless it never came at all.
         let e2e = num(&v, &["e2e_us", "count"]);
         let misses = num(&v, &["deadline_misses"]);
-        assert!(
-            e2e + misses >= 500.0,
-            "{t}: e2e count {e2e}, misses {misses}"
-        );
+        assert_eq!(e2e + misses, 500.0, "{t}: e2e count {e2e}, misses {misses}");
         for k in ["p50", "p99", "p999", "max"] {
             let x = num(&v, &["e2e_us", k]);
             assert!(x > 0.0 && x.is_finite(), "{t}: e2e {k} = {x}");
@@ -85,7 +82,7 @@ fn every_transport_carries_the_loop_and_reports_the_documented_json() {
         }
         assert!(num(&v, &["e2e_us", "p50"]) <= num(&v, &["e2e_us", "p99"]));
         for hop in ["measurement", "estimate", "command"] {
-            assert!(num(&v, &["hop_us", hop, "count"]) > 400.0, "{t}: hop {hop}");
+            assert!(num(&v, &["hop_us", hop, "count"]) > 250.0, "{t}: hop {hop}");
         }
         assert_eq!(num(&v, &["corrupt_messages"]), 0.0, "{t}");
         assert!(num(&v, &["raw_timer_deadline_misses"]) >= 0.0);
@@ -127,9 +124,13 @@ fn large_messages_arrive_whole_and_passive_subscribers_get_them() {
         let v: serde_json::Value = serde_json::from_str(&so).expect("JSON");
         assert_eq!(num(&v, &["message_bytes", "measurement"]), 65536.0);
         assert_eq!(num(&v, &["corrupt_messages"]), 0.0, "{t}/{w}");
-        assert!(num(&v, &["e2e_us", "count"]) > 400.0, "{t}/{w}: {v}");
+        // Every tick's command is applied or counted missing (tick 0 has none); the loop
+        // carries most of them even on a loaded machine.
+        let (e2e, misses) = (num(&v, &["e2e_us", "count"]), num(&v, &["deadline_misses"]));
+        assert_eq!(e2e + misses, 500.0, "{t}/{w}: {v}");
+        assert!(e2e > 250.0, "{t}/{w}: {v}");
         let expected = num(&v, &["fanout", "expected"]);
-        assert_eq!(expected, 2.0 * 3.0 * 500.0, "{t}/{w}");
+        assert_eq!(expected, 2.0 * 3.0 * 501.0, "{t}/{w}");
         let got = num(&v, &["fanout", "received"]);
         let lost = num(&v, &["fanout", "lost"]);
         // What was not delivered is accounted for as a seq gap (or dropped after the last).

@@ -217,7 +217,7 @@ fn value<'a>(text: &'a str, key: &str) -> &'a str {
 
 #[test]
 fn units_apply_the_stacks_supervision_policy_and_share_one_sandbox() {
-    let d = trms_ipc::stack::StackSection::default().supervision;
+    let d = trms_contract::stack::StackSection::default().supervision;
     let hardening = |t: &str| -> String {
         t.lines()
             .skip_while(|l| !l.starts_with("# --- identity"))
@@ -278,7 +278,7 @@ fn shipped_configuration_loads_and_puts_iceoryx2_under_run() {
     let text = std::fs::read_to_string(etc.join("stack.toml")).unwrap();
     // As installed, the stack names /etc/trms/iceoryx2.toml: point it at the shipped copy.
     let text = text.replace("/etc/trms/iceoryx2.toml", ice.to_str().unwrap());
-    let cfg = trms_ipc::stack::StackConfig::from_toml_str(&text).expect("stack.toml");
+    let cfg = trms_contract::stack::StackConfig::from_toml_str(&text).expect("stack.toml");
     cfg.validate().expect("stack.toml validates");
     assert!(cfg.stack.log_dir.starts_with("/var/lib/trms"));
     assert!(
@@ -289,11 +289,7 @@ fn shipped_configuration_loads_and_puts_iceoryx2_under_run() {
     assert!(ice.global.root_path().to_string().starts_with("/run/trms/"));
     assert_eq!(ice.global.prefix.to_string(), cfg.stack.iceoryx_prefix);
     // Every key of the defaults is spelled out in the shipped file (it is the lab's reference).
-    let defaults = trms_ipc::stack::StackConfig {
-        stack: Default::default(),
-        core: Default::default(),
-    }
-    .to_toml_string();
+    let defaults = trms_contract::stack::StackConfig::default().to_toml_string();
     let shipped = std::fs::read_to_string(etc.join("stack.toml")).unwrap();
     for l in defaults.lines() {
         if let Some((k, _)) = l.split_once(" = ") {

@@ -30,11 +30,10 @@ impl Drop for Kids {
 
 /// Removes the run's shared memory when the test ends, pass or fail (declared before the
 /// children, so it runs after they are gone).
-struct ShmCleanup(iceoryx2::config::Config);
+struct ShmCleanup(trms_contract::stack::StackConfig);
 impl Drop for ShmCleanup {
     fn drop(&mut self) {
-        let _ = trms_ipc::ports::cleanup(&self.0, Duration::from_millis(500));
-        trms_ipc::ports::remove_run_leftovers(&self.0);
+        trms_runtime::transport::cleanup(&self.0);
     }
 }
 
@@ -111,10 +110,7 @@ fn ready_then_watchdog_pings_only_while_the_loop_progresses() {
     let scratch = Scratch::new("notify");
     let pid = std::process::id();
     let prefix = format!("trmsn{pid}_");
-    let mut cfg = trms_ipc::stack::StackConfig {
-        stack: Default::default(),
-        core: Default::default(),
-    };
+    let mut cfg = trms_contract::stack::StackConfig::default();
     cfg.stack.instance = format!("notify{pid}");
     cfg.stack.iceoryx_prefix = prefix.clone();
     cfg.stack.log_dir = scratch.path("logs").to_string_lossy().into_owned();
@@ -140,7 +136,7 @@ fn ready_then_watchdog_pings_only_while_the_loop_progresses() {
         }
         cmd.spawn().expect("start service")
     };
-    let shm = ShmCleanup(cfg.iceoryx().unwrap());
+    let shm = ShmCleanup(cfg.clone());
     let mut kids = Kids(Vec::new());
     // As systemd orders them: the plant first, the others once it is ready.
     kids.0.push(spawn(
@@ -244,20 +240,17 @@ fn only_the_loop_thread_gets_real_time_priority() {
     let scratch = Scratch::new("notify-rt");
     let pid = std::process::id();
     let prefix = format!("trmsr{pid}_");
-    let mut cfg = trms_ipc::stack::StackConfig {
-        stack: Default::default(),
-        core: Default::default(),
-    };
+    let mut cfg = trms_contract::stack::StackConfig::default();
     cfg.stack.instance = format!("rt{pid}");
     cfg.stack.iceoryx_prefix = prefix.clone();
     cfg.stack.log_dir = scratch.path("logs").to_string_lossy().into_owned();
     cfg.stack.rt_priority = 10;
-    cfg.stack.wait_for_subscribers = 0;
+    cfg.stack.wait_for_peers_ms = 0;
     let path = scratch.path("stack.toml");
     std::fs::write(&path, cfg.to_toml_string()).unwrap();
     let sock = scratch.path("plant.notify");
     let l = Listener::bind(&sock);
-    let shm = ShmCleanup(cfg.iceoryx().unwrap());
+    let shm = ShmCleanup(cfg.clone());
     let kids = Kids(vec![Command::new(bin("trms-plant"))
         .args([
             "--config",

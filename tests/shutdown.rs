@@ -90,6 +90,6 @@ fn sigterm_stops_the_stack_cleanly() {
         use iceoryx2::prelude::{FileName, SemanticString};
         ice.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
     }
-    trms_ipc::ports::remove_run_leftovers(&ice);
+    trms_runtime::transport::remove_leftovers(&ice);
     assert_eq!(shm_entries(&prefix), Vec::<String>::new());
 }

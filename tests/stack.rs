@@ -169,5 +169,5 @@ fn run_rejects_bad_input_before_starting() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("warp"), "{err}");
     let o = trms(&["run", "--scenario", "nope"]);
-    assert!(!o.status.success() && stderr(&o).contains("unknown scenario"));
+    assert!(!o.status.success() && stderr(&o).contains("invalid value 'nope'"));
 }

@@ -1,20 +1,26 @@
-//! Runs one benchmark variant: starts the stage processes (observer, controller, passive
-//! subscribers, then the plant), waits for the plant's bounded run, then runs the raw timer
-//! for the same duration, and gathers every stage's histograms into one [`LoopRun`]. Every
-//! child is killed when the run ends, also on error or panic, and the run's sockets,
-//! rendezvous files and iceoryx2 resources are removed.
+//! Runs one benchmark variant: the stack's own services (plant, observer, controller; no
+//! logger) configured by the [`LoopSpec`], plus its passive subscribers; waits for the
+//! plant's bounded run; then runs the raw timer for the same duration; and gathers the
+//! services' typed summaries and histograms into one [`LoopRun`]. Every child is killed when
+//! the run ends, also on error or panic, and the run's files and shared memory are removed.
 
+use crate::roles::{PassiveSummary, TimerSummary, TIMER_HGRM, TIMER_SUMMARY};
 use crate::spec::{LoopSpec, SpecError};
-use crate::stages::{read_result, Role};
-use crate::transport::Hop;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
-use trms_ipc::timing::{Latency, LatencySummary};
+use trms_contract::samples::{CommandV1, EstimateV1, MeasurementV1};
+use trms_contract::stack::{StackConfig, Transport, Wait};
+use trms_contract::summary::{
+    self, ControllerSummary, LatencySummary, ObserverSummary, PlantSummary, SummaryError,
+};
+use trms_contract::topic::{ServiceId, Topic};
+use trms_runtime::transport::message_len;
 
 #[derive(Debug, Error)]
 pub enum BenchError {
@@ -26,16 +32,16 @@ pub enum BenchError {
         #[source]
         source: std::io::Error,
     },
-    #[error("stage {role} failed ({status}): {stderr}")]
+    #[error("{role} failed ({status}): {stderr}")]
     Stage {
         role: String,
         status: String,
         stderr: String,
     },
-    #[error("stage {0} did not finish within {1:?}; killed")]
+    #[error("{0} did not finish within {1:?}; killed")]
     Timeout(String, Duration),
-    #[error("results: {0}")]
-    Results(String),
+    #[error(transparent)]
+    Summary(#[from] SummaryError),
     #[error(
         "interrupted (SIGINT/SIGTERM); the run's processes were stopped and its files removed"
     )]
@@ -47,14 +53,16 @@ fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
     move |source| BenchError::Io { what, source }
 }
 
-/// How to start a stage process: `exe args... --role ROLE --spec JSON`.
+/// Where the programs are.
 #[derive(Debug, Clone)]
 pub struct Launcher {
-    pub exe: PathBuf,
-    pub args: Vec<String>,
-    /// Set by SIGINT/SIGTERM ([`trms_ipc::cli::stop_flag`]): the run stops, cleans up, and
-    /// returns [`BenchError::Interrupted`].
-    pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    /// `trms` itself (for the benchmark's own roles: passive subscribers, the raw timer).
+    pub trms: PathBuf,
+    /// The directory of the service binaries (next to `trms`).
+    pub bin_dir: PathBuf,
+    /// Set by SIGINT/SIGTERM: the run stops, cleans up, and returns
+    /// [`BenchError::Interrupted`].
+    pub stop: Arc<AtomicBool>,
 }
 
 /// Passive-subscriber delivery over the whole run.
@@ -72,73 +80,68 @@ pub struct Fanout {
 /// The JSON summary of one variant.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LoopResult {
-    pub transport: String,
-    pub wait: String,
+    pub transport: Transport,
+    pub wait: Wait,
     pub rate: f64,
     pub duration_s: f64,
     pub payload_bytes: usize,
-    pub message_bytes: BTreeMap<String, usize>,
+    pub message_bytes: BTreeMap<Topic, usize>,
     pub extra_subscribers: usize,
+    pub fifo_priority: Option<u8>,
     pub cycles: u64,
     pub cycles_per_s: f64,
     /// Tick schedule to command received by the plant.
     pub e2e_us: LatencySummary,
     /// Sender's publish to receiver's having the sample, per topic.
-    pub hop_us: BTreeMap<String, LatencySummary>,
+    pub hop_us: BTreeMap<Topic, LatencySummary>,
     /// Time inside the sender's publish call (building the message and handing it over).
-    pub send_us: BTreeMap<String, LatencySummary>,
-    pub compute_us: BTreeMap<String, LatencySummary>,
+    pub send_us: BTreeMap<Topic, LatencySummary>,
+    pub compute_us: BTreeMap<ServiceId, LatencySummary>,
     /// The plant's tick start against its schedule (the loop's own timer).
     pub wake_us: LatencySummary,
     /// The raw timer of the same duration, right after the run (None back-to-back).
     pub raw_timer_us: Option<LatencySummary>,
-    /// Ticks whose command did not arrive within the period.
+    /// Ticks whose command did not arrive by the next tick.
     pub deadline_misses: u64,
     /// Raw-timer wake-ups later than one period.
     pub raw_timer_deadline_misses: Option<u64>,
-    /// Commands that arrived after their tick gave up (recorded in e2e, never applied).
+    /// Commands that arrived after their tick had moved on (never applied).
     pub late_commands: u64,
     pub corrupt_messages: u64,
-    /// Timed/hybrid waits that had to fall back to blocking, per stage.
+    /// Polling waits that had to fall back to blocking, per wait.
     pub wait_fallbacks: BTreeMap<String, u64>,
     pub fanout: Fanout,
-    /// CPU time of all stage processes (user + system), s, and as a share of the run.
+    /// CPU time of all processes of the run (user + system), s, and as a share of the run.
     pub cpu_s: f64,
     pub cpu_share: f64,
 }
 
-/// One variant's result and its histograms (for `.hgrm` files and plots).
+/// One variant's result and its histograms (`.hgrm` text, by name) for files and plots.
 pub struct LoopRun {
     pub result: LoopResult,
-    pub hist: BTreeMap<String, Latency>,
+    pub hgrm: BTreeMap<String, String>,
 }
 
 impl LoopRun {
     /// Writes `summary.json` and one `.hgrm` per histogram into `dir`.
     pub fn write(&self, dir: &Path) -> Result<(), BenchError> {
         std::fs::create_dir_all(dir).map_err(io(format!("create {}", dir.display())))?;
-        for (n, l) in &self.hist {
+        for (n, text) in &self.hgrm {
             let p = dir.join(format!("{n}.hgrm"));
-            l.write_hgrm(&p)
-                .map_err(io(format!("write {}", p.display())))?;
+            std::fs::write(&p, text).map_err(io(format!("write {}", p.display())))?;
         }
-        let p = dir.join("summary.json");
-        std::fs::write(
-            &p,
-            serde_json::to_string_pretty(&self.result)
-                .map_err(|e| BenchError::Results(e.to_string()))?
-                + "\n",
-        )
-        .map_err(io(format!("write {}", p.display())))
+        summary::write_json(dir, "summary.json", &self.result)?;
+        Ok(())
     }
 }
 
-/// The children of a run: killed and reaped on drop; the run's files removed.
+/// The children of a run: killed and reaped on drop; the run's files and shared memory
+/// removed.
 struct Run {
     kids: Vec<(String, Child)>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    rendezvous: PathBuf,
-    prefix: String,
+    stop: Arc<AtomicBool>,
+    dir: PathBuf,
+    cfg: StackConfig,
 }
 
 impl Drop for Run {
@@ -147,12 +150,10 @@ impl Drop for Run {
             let _ = c.kill();
             let _ = c.wait();
         }
-        let ice = crate::transport::ice_config(&self.prefix);
-        let _ = trms_ipc::ports::cleanup(&ice, Duration::from_millis(200));
-        trms_ipc::ports::remove_run_leftovers(&ice);
-        // TRMS_BENCH_KEEP=1 keeps the stages' stderr and raw results for debugging.
+        trms_runtime::transport::cleanup(&self.cfg);
+        // TRMS_BENCH_KEEP=1 keeps the processes' stderr and raw results for debugging.
         if std::env::var_os("TRMS_BENCH_KEEP").is_none() {
-            let _ = std::fs::remove_dir_all(&self.rendezvous);
+            let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
 }
@@ -170,57 +171,49 @@ fn cpu_children_s() -> f64 {
 static RUN_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl Run {
-    fn spawn(&mut self, l: &Launcher, spec: &LoopSpec, role: Role) -> Result<(), BenchError> {
-        let name = role.name();
-        let json = serde_json::to_string(spec).map_err(|e| BenchError::Results(e.to_string()))?;
-        let err = std::fs::File::create(self.rendezvous.join(format!("{name}.stderr")))
-            .map_err(io("stage stderr file"))?;
-        let c = Command::new(&l.exe)
-            .args(&l.args)
-            .args(["--role", &name, "--spec", &json])
+    fn spawn(&mut self, name: &str, exe: &Path, args: &[String]) -> Result<(), BenchError> {
+        let err = std::fs::File::create(self.dir.join(format!("{name}.stderr")))
+            .map_err(io("stderr file"))?;
+        let c = Command::new(exe)
+            .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(err)
             .spawn()
-            .map_err(io(format!("start {} ({})", name, l.exe.display())))?;
-        self.kids.push((name, c));
+            .map_err(io(format!("start {name} ({})", exe.display())))?;
+        self.kids.push((name.to_string(), c));
         Ok(())
     }
 
-    /// Waits for `role` to exit (polling, so progress can be shown), at most `timeout`.
+    /// Waits for `name` to exit (polling, so progress can be shown), at most `timeout`.
     fn wait(
         &mut self,
-        role: &str,
+        name: &str,
         timeout: Duration,
         progress: &mut dyn FnMut(),
     ) -> Result<(), BenchError> {
         let t0 = Instant::now();
-        let i = self
-            .kids
-            .iter()
-            .position(|(n, _)| n == role)
-            .ok_or_else(|| BenchError::Results(format!("no stage {role}")))?;
+        let Some(i) = self.kids.iter().position(|(n, _)| n == name) else {
+            return Ok(());
+        };
         loop {
             match self.kids[i].1.try_wait() {
+                Ok(Some(st)) if st.success() => return Ok(()),
                 Ok(Some(st)) => {
-                    if st.success() {
-                        return Ok(());
-                    }
-                    let text =
-                        std::fs::read_to_string(self.rendezvous.join(format!("{role}.stderr")))
-                            .unwrap_or_default();
+                    let text = std::fs::read_to_string(self.dir.join(format!("{name}.stderr")))
+                        .unwrap_or_default();
                     let tail: Vec<&str> = text.lines().rev().take(3).collect();
                     return Err(BenchError::Stage {
-                        role: role.to_string(),
+                        role: name.to_string(),
                         status: st.to_string(),
                         stderr: tail.into_iter().rev().collect::<Vec<_>>().join(" | "),
                     });
                 }
                 Ok(None) => {}
-                Err(e) => return Err(io(format!("wait for {role}"))(e)),
+                Err(e) => return Err(io(format!("wait for {name}"))(e)),
             }
             if t0.elapsed() > timeout {
-                return Err(BenchError::Timeout(role.to_string(), timeout));
+                return Err(BenchError::Timeout(name.to_string(), timeout));
             }
             if self.stop.load(Ordering::Relaxed) {
                 return Err(BenchError::Interrupted);
@@ -231,10 +224,9 @@ impl Run {
     }
 }
 
-/// Runs one variant. `spec.prefix` and `spec.rendezvous` are chosen here (unique per run).
-/// `progress` gets the fraction done (0..1) every few tens of milliseconds.
+/// Runs one variant. `progress` gets the fraction done (0..1) every few tens of ms.
 pub fn run_loop(
-    mut spec: LoopSpec,
+    spec: LoopSpec,
     launcher: &Launcher,
     progress: &mut dyn FnMut(f64),
 ) -> Result<LoopRun, BenchError> {
@@ -242,147 +234,194 @@ pub fn run_loop(
     let n = RUN_COUNTER.fetch_add(1, Ordering::Relaxed);
     let pid = std::process::id();
     // Short: a Unix socket path holds at most 107 bytes.
-    spec.rendezvous = std::env::temp_dir().join(format!("trmsb.{pid}.{n}"));
-    spec.prefix = format!("trmsb{pid}x{n}_");
-    let _ = std::fs::remove_dir_all(&spec.rendezvous);
-    std::fs::create_dir_all(&spec.rendezvous).map_err(io("rendezvous directory"))?;
+    let dir = std::env::temp_dir().join(format!("trmsb.{pid}.{n}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).map_err(io("run directory"))?;
+    let cfg = spec.stack_config(&format!("{pid}x{n}"), &dir);
+    let cfg_path = dir.join("stack.toml");
+    std::fs::write(&cfg_path, cfg.to_toml_string()).map_err(io("write stack.toml"))?;
     if launcher.stop.load(Ordering::Relaxed) {
         return Err(BenchError::Interrupted);
     }
     let mut run = Run {
         kids: Vec::new(),
         stop: launcher.stop.clone(),
-        rendezvous: spec.rendezvous.clone(),
-        prefix: spec.prefix.clone(),
+        dir: dir.clone(),
+        cfg,
     };
-    let mut roles = vec![Role::Observer, Role::Controller];
-    roles.extend((0..spec.extra_subscribers).map(Role::Passive));
+    let c = cfg_path.to_string_lossy().into_owned();
+    let args = |extra: &[&str]| -> Vec<String> {
+        ["--config", &c]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let dur = spec.duration_s.to_string();
+    let budget = Duration::from_secs_f64(spec.duration_s * 2.0 + 60.0);
     let cpu0 = cpu_children_s();
-    for r in &roles {
-        run.spawn(launcher, &spec, *r)?;
+    for i in 0..spec.extra_subscribers {
+        let max = (spec.duration_s * 2.0 + 60.0).to_string();
+        let a = args(&["--index", &i.to_string(), "--max-s", &max]);
+        let a: Vec<String> = ["bench".into(), "passive".into()]
+            .into_iter()
+            .chain(a)
+            .collect();
+        run.spawn(&format!("extra{i}"), &launcher.trms, &a)?;
     }
-    run.spawn(launcher, &spec, Role::Plant)?;
+    let bin = |s: ServiceId| launcher.bin_dir.join(s.binary());
+    run.spawn(
+        "controller",
+        &bin(ServiceId::Controller),
+        &args(&["--scenario", "sine"]),
+    )?;
+    run.spawn("observer", &bin(ServiceId::Observer), &args(&[]))?;
+    run.spawn(
+        "plant",
+        &bin(ServiceId::Plant),
+        &args(&["--scenario", "sine", "--duration", &dur]),
+    )?;
     let with_timer = spec.rate_hz > 0.0;
     let total = spec.duration_s * if with_timer { 2.0 } else { 1.0 };
     let t0 = Instant::now();
     let mut tick = || progress((t0.elapsed().as_secs_f64() / total).min(1.0));
-    let budget = Duration::from_secs_f64(spec.duration_s + 60.0);
     run.wait("plant", budget, &mut tick)?;
-    for r in &roles {
-        run.wait(&r.name(), Duration::from_secs(15), &mut tick)?;
+    for name in ["observer", "controller"] {
+        run.wait(name, Duration::from_secs(15), &mut tick)?;
+    }
+    for i in 0..spec.extra_subscribers {
+        run.wait(&format!("extra{i}"), Duration::from_secs(15), &mut tick)?;
     }
     let cpu_s = cpu_children_s() - cpu0;
     if with_timer {
-        run.spawn(launcher, &spec, Role::Timer)?;
+        let a: Vec<String> = [
+            "bench",
+            "timer",
+            "--period-ns",
+            &spec.period_ns().to_string(),
+            "--duration",
+            &dur,
+            "--rt-priority",
+            &spec.rt_priority.to_string(),
+            "--out",
+            &dir.to_string_lossy(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        run.spawn("timer", &launcher.trms, &a)?;
         run.wait("timer", budget, &mut tick)?;
     }
     progress(1.0);
-    let r = gather(&spec, &roles, with_timer, cpu_s)?;
+    let r = gather(&spec, &run.cfg, &dir, with_timer, cpu_s)?;
     drop(run);
     Ok(r)
 }
 
+/// The services' histograms under the benchmark's names.
+const HGRM: [(&str, &str); 11] = [
+    ("e2e", "e2e"),
+    ("wake", "wake"),
+    ("hop-plant-observer", "hop_measurement"),
+    ("hop-observer-controller", "hop_estimate"),
+    ("hop-controller-plant", "hop_command"),
+    ("send-measurement", "send_measurement"),
+    ("send-estimate", "send_estimate"),
+    ("send-command", "send_command"),
+    ("observer-compute", "compute_observer"),
+    ("controller-compute", "compute_controller"),
+    ("raw_timer", "raw_timer"),
+];
+
 fn gather(
     spec: &LoopSpec,
-    roles: &[Role],
+    cfg: &StackConfig,
+    dir: &Path,
     with_timer: bool,
     cpu_s: f64,
 ) -> Result<LoopRun, BenchError> {
-    let e = BenchError::Results;
-    let (plant, mut ph) = read_result(spec, Role::Plant).map_err(e)?;
-    let (obs, mut oh) = read_result(spec, Role::Observer).map_err(e)?;
-    let (ctl, mut ch) = read_result(spec, Role::Controller).map_err(e)?;
-    let c = |r: &crate::stages::StageResult, k: &str| r.counters.get(k).copied().unwrap_or(0);
-    let take = |h: &mut BTreeMap<String, Latency>, k: &str| {
-        h.remove(k)
-            .ok_or_else(|| BenchError::Results(format!("histogram {k} missing")))
-    };
-    let mut hist = BTreeMap::new();
-    hist.insert("e2e".to_string(), take(&mut ph, "e2e")?);
-    hist.insert(
-        "hop_measurement".to_string(),
-        take(&mut oh, "hop_measurement")?,
-    );
-    hist.insert("hop_estimate".to_string(), take(&mut ch, "hop_estimate")?);
-    hist.insert("hop_command".to_string(), take(&mut ph, "hop_command")?);
-    hist.insert("wake".to_string(), take(&mut ph, "wake")?);
-    hist.insert(
-        "send_measurement".to_string(),
-        take(&mut ph, "send_measurement")?,
-    );
-    hist.insert("send_estimate".to_string(), take(&mut oh, "send")?);
-    hist.insert("send_command".to_string(), take(&mut ch, "send")?);
-    hist.insert("compute_observer".to_string(), take(&mut oh, "compute")?);
-    hist.insert("compute_controller".to_string(), take(&mut ch, "compute")?);
-    let mut raw_missed = None;
-    if with_timer {
-        let (_, mut th) = read_result(spec, Role::Timer).map_err(e)?;
-        let t = take(&mut th, "wake")?;
-        raw_missed = Some(t.deadline_misses);
-        hist.insert("raw_timer".to_string(), t);
-    }
+    let plant: PlantSummary = summary::read(dir, 0)?;
+    let obs: ObserverSummary = summary::read(dir, 0)?;
+    let ctl: ControllerSummary = summary::read(dir, 0)?;
+    let timer: Option<TimerSummary> = with_timer
+        .then(|| summary::read_json(&dir.join(TIMER_SUMMARY)))
+        .transpose()?;
     let mut fan = Fanout::default();
-    let cycles = c(&plant, "cycles");
-    for r in roles.iter().filter(|r| matches!(r, Role::Passive(_))) {
-        let (p, _) = read_result(spec, *r).map_err(e)?;
-        for hop in Hop::ALL {
-            fan.received += c(&p, &format!("received_{}", hop.name()));
-            fan.lost += c(&p, &format!("lost_{}", hop.name()));
-        }
-        fan.expected += 3 * cycles;
+    for i in 0..spec.extra_subscribers {
+        let p: PassiveSummary = summary::read_json(&dir.join(PassiveSummary::file_name(i)))?;
+        fan.received += p.received.iter().sum::<u64>();
+        fan.lost += p.lost.iter().sum::<u64>();
+        fan.expected += 3 * plant.ticks;
     }
-    // Each sender counts one drop per receiver it could not reach (reported with fan-out only:
-    // without passive subscribers a drop is the loop's own, already a missed tick).
-    fan.send_dropped = if spec.extra_subscribers > 0 {
-        c(&plant, "send_dropped") + c(&obs, "send_dropped") + c(&ctl, "send_dropped")
-    } else {
-        0
-    };
-    let s = |k: &str| hist.get(k).map(|l| l.summary()).unwrap_or_default();
-    let elapsed = c(&plant, "elapsed_ns") as f64 / 1e9;
+    // Each sender counts one failed delivery per receiver it could not reach (reported with
+    // fan-out only: without passive subscribers a failure is the loop's own, a missed tick).
+    if spec.extra_subscribers > 0 {
+        fan.send_dropped = plant.send.failed + obs.stage.send.failed + ctl.stage.send.failed;
+    }
+    let mut hgrm = BTreeMap::new();
+    for (file, name) in HGRM {
+        let p = dir.join(if file == "raw_timer" {
+            TIMER_HGRM.to_string()
+        } else {
+            format!("{file}.hgrm")
+        });
+        if let Ok(text) = std::fs::read_to_string(&p) {
+            hgrm.insert(name.to_string(), text);
+        }
+    }
     let result = LoopResult {
-        transport: spec.transport.name().into(),
-        wait: spec.wait.name().into(),
+        transport: spec.transport,
+        wait: spec.wait,
         rate: spec.rate_hz,
         duration_s: spec.duration_s,
         payload_bytes: spec.payload_bytes,
-        message_bytes: Hop::ALL
-            .iter()
-            .map(|h| (h.name().to_string(), crate::stages::message_len(spec, *h)))
-            .collect(),
+        message_bytes: [
+            (Topic::Measurement, message_len::<MeasurementV1>(cfg)),
+            (Topic::Estimate, message_len::<EstimateV1>(cfg)),
+            (Topic::Command, message_len::<CommandV1>(cfg)),
+        ]
+        .into(),
         extra_subscribers: spec.extra_subscribers,
-        cycles,
-        cycles_per_s: if elapsed > 0.0 {
-            cycles as f64 / elapsed
+        fifo_priority: plant.rt.fifo_priority,
+        cycles: plant.ticks,
+        cycles_per_s: if plant.loop_s > 0.0 {
+            plant.ticks as f64 / plant.loop_s
         } else {
             0.0
         },
-        e2e_us: s("e2e"),
-        hop_us: Hop::ALL
-            .iter()
-            .map(|h| (h.name().to_string(), s(&format!("hop_{}", h.name()))))
-            .collect(),
-        send_us: Hop::ALL
-            .iter()
-            .map(|h| (h.name().to_string(), s(&format!("send_{}", h.name()))))
-            .collect(),
-        compute_us: [
-            ("observer", s("compute_observer")),
-            ("controller", s("compute_controller")),
+        e2e_us: plant.e2e_us,
+        hop_us: [
+            (Topic::Measurement, obs.stage.hop_us),
+            (Topic::Estimate, ctl.stage.hop_us),
+            (Topic::Command, plant.hop_us),
         ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect(),
-        wake_us: s("wake"),
-        raw_timer_us: with_timer.then(|| s("raw_timer")),
-        deadline_misses: c(&plant, "missing"),
-        raw_timer_deadline_misses: raw_missed,
-        late_commands: c(&plant, "late"),
-        corrupt_messages: c(&plant, "corrupt") + c(&obs, "corrupt") + c(&ctl, "corrupt"),
-        wait_fallbacks: [("plant", &plant), ("observer", &obs), ("controller", &ctl)]
-            .into_iter()
-            .map(|(n, r)| (n.to_string(), c(r, "fallbacks")))
-            .collect(),
+        .into(),
+        send_us: [
+            (Topic::Measurement, plant.send_us),
+            (Topic::Estimate, obs.stage.send_us),
+            (Topic::Command, ctl.stage.send_us),
+        ]
+        .into(),
+        compute_us: [
+            (ServiceId::Observer, obs.observer_compute_us),
+            (ServiceId::Controller, ctl.controller_compute_us),
+        ]
+        .into(),
+        wake_us: plant.wake_late_us,
+        raw_timer_us: timer.as_ref().map(|t| t.wake_us),
+        deadline_misses: plant.gate.missing,
+        raw_timer_deadline_misses: timer.as_ref().map(|t| t.wake_us.deadline_misses),
+        late_commands: plant.gate.stale,
+        corrupt_messages: plant.corrupt_inputs
+            + obs.stage.corrupt_inputs
+            + ctl.stage.corrupt_inputs,
+        wait_fallbacks: [
+            ("plant_tick".to_string(), plant.tick_wait.fallbacks),
+            ("plant_command".to_string(), plant.command_wait.fallbacks),
+            ("observer".to_string(), obs.stage.wait.fallbacks),
+            ("controller".to_string(), ctl.stage.wait.fallbacks),
+        ]
+        .into(),
         fanout: fan,
         cpu_s,
         cpu_share: if spec.duration_s > 0.0 {
@@ -391,5 +430,5 @@ fn gather(
             0.0
         },
     };
-    Ok(LoopRun { result, hist })
+    Ok(LoopRun { result, hgrm })
 }

@@ -5,6 +5,8 @@
 use crate::driver::LoopResult;
 use std::fmt::Write;
 use std::path::Path;
+use trms_contract::stack::{Transport, Wait};
+use trms_contract::topic::Topic;
 
 /// The machine a report was measured on.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -90,9 +92,11 @@ pub fn criterion_results(dir: &Path) -> Vec<MicroBench> {
 
 /// What each variant does (the report's legend, also printed by `trms bench loop`).
 pub const VARIANTS: &str = "\
-- **iceoryx2**: publish-subscribe of byte slices in shared memory; the sender builds the message \
-in the loaned slot (no copy), the receiver reads it in place; an iceoryx2 event wakes the loop's \
-receiver. Passive subscribers have no listener: they are never woken.
+- **iceoryx2**: publish-subscribe in shared memory, the sample as the typed user header and the \
+padding as the payload slice; the sender builds the message in the loaned slot (no copy), the \
+receiver reads it in place; an iceoryx2 event wakes the loop's receiver (iceoryx2 sends no second \
+notification while one is unconsumed, and a receiver that polls leaves it so). Passive \
+subscribers have no listener: they are never woken.
 - **uds**: Unix domain datagram sockets, one connected socket per receiver; the message is built \
 once in a pre-allocated buffer and copied into the kernel once per receiver, and out once on \
 receive. Non-blocking sends: a full queue drops that delivery, it never stalls the loop.
@@ -109,10 +113,11 @@ from the senders' publish stamps, never from its own wake-ups), busy-polls at mo
 falls back to blocking. Only as many waits busy-poll as there are cores (on 2 cores: the plant's \
 tick and the observer's input; the controller and the plant's command wait block), because a \
 spinner sharing a core with the stage doing the work delays it.
-- Every stage runs the stack's step functions (plant RK4 + encoder sensor, observer with Levant \
-differentiators, SMDO-SMC) on the stack's `#[repr(C)]` samples, padded to the payload size; the \
-padding is rewritten for every message. Passive subscribers (separate processes) subscribe to \
-all three topics and drain them once a millisecond.
+- Every cell runs the stack's own services (`trms-plant`, `trms-observer`, `trms-controller`: \
+the same stage loop, safety gate and step functions as `trms run`, without the logger) on the \
+stack's `#[repr(C)]` samples, padded to the payload size; the padding is rewritten for every \
+message. Passive subscribers (separate processes) subscribe to all three topics and drain them \
+once a millisecond.
 - e2e = tick schedule to command received by the plant; hop = sender's publish call to the \
 receiver holding the sample; send = inside the publish call. Commands that miss their tick are \
 still recorded in e2e (never applied); a deadline miss is a tick whose command did not arrive \
@@ -136,14 +141,14 @@ fn size(b: usize) -> String {
     }
 }
 
-fn find<'a>(
-    cells: &'a [LoopResult],
-    t: &str,
-    w: &str,
+fn find(
+    cells: &[LoopResult],
+    t: Transport,
+    w: Wait,
     payload: usize,
     subs: usize,
     rate: f64,
-) -> Option<&'a LoopResult> {
+) -> Option<&LoopResult> {
     cells.iter().find(|c| {
         c.transport == t
             && c.wait == w
@@ -164,7 +169,7 @@ fn verdict(ok: bool) -> &'static str {
 /// One row of a percentile table.
 pub fn table_row(c: &LoopResult) -> String {
     let e = &c.e2e_us;
-    let h = |k: &str| c.hop_us.get(k).map_or(0.0, |s| s.p50);
+    let h = |k: Topic| c.hop_us.get(&k).map_or(0.0, |s| s.p50);
     let raw = c.raw_timer_us.map_or("n/a".to_string(), |r| {
         format!("{} / {}", us(r.p50), us(r.p99))
     });
@@ -178,15 +183,15 @@ pub fn table_row(c: &LoopResult) -> String {
     };
     format!(
         "| {}/{} | {} | {} | {} | {} | {} / {} / {} | {} | {} / {} | {:.0} % | {} |",
-        c.transport,
-        c.wait,
+        c.transport.name(),
+        c.wait.name(),
         us(e.p50),
         us(e.p99),
         us(e.p999),
         us(e.max),
-        us(h("measurement")),
-        us(h("estimate")),
-        us(h("command")),
+        us(h(Topic::Measurement)),
+        us(h(Topic::Estimate)),
+        us(h(Topic::Command)),
         raw,
         c.deadline_misses,
         c.raw_timer_deadline_misses
@@ -250,39 +255,39 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
     );
     let p_small = r.payloads.first().copied().unwrap_or(64);
     let p_big = r.payloads.last().copied().unwrap_or(65536);
-    for w in ["block", "timed"] {
+    for w in [Wait::Block, Wait::Timed] {
         if let (Some(i), Some(u), Some(d)) = (
-            find(cells, "iceoryx2", w, p_big, 0, 1000.0),
-            find(cells, "uds", w, p_big, 0, 1000.0),
-            find(cells, "udp", w, p_big, 0, 1000.0),
+            find(cells, Transport::Iceoryx2, w, p_big, 0, 1000.0),
+            find(cells, Transport::Uds, w, p_big, 0, 1000.0),
+            find(cells, Transport::Udp, w, p_big, 0, 1000.0),
         ) {
             let ru = u.e2e_us.p50 / i.e2e_us.p50;
             let rd = d.e2e_us.p50 / i.e2e_us.p50;
             let _ = writeln!(
                 s,
-                "| {} payload, {w}: iceoryx2 e2e p50 >= 2x lower than uds and udp | iceoryx2 {} us, uds {} us ({ru:.2}x), udp {} us ({rd:.2}x) | {} |",
-                size(p_big), us(i.e2e_us.p50), us(u.e2e_us.p50), us(d.e2e_us.p50), verdict(ru >= 2.0 && rd >= 2.0)
+                "| {} payload, {}: iceoryx2 e2e p50 >= 2x lower than uds and udp | iceoryx2 {} us, uds {} us ({ru:.2}x), udp {} us ({rd:.2}x) | {} |",
+                size(p_big), w.name(), us(i.e2e_us.p50), us(u.e2e_us.p50), us(d.e2e_us.p50), verdict(ru >= 2.0 && rd >= 2.0)
             );
         }
         if let (Some(i), Some(u), Some(d)) = (
-            find(cells, "iceoryx2", w, p_small, 0, 1000.0),
-            find(cells, "uds", w, p_small, 0, 1000.0),
-            find(cells, "udp", w, p_small, 0, 1000.0),
+            find(cells, Transport::Iceoryx2, w, p_small, 0, 1000.0),
+            find(cells, Transport::Uds, w, p_small, 0, 1000.0),
+            find(cells, Transport::Udp, w, p_small, 0, 1000.0),
         ) {
             let best = u.e2e_us.p50.min(d.e2e_us.p50);
             let ratio = i.e2e_us.p50 / best;
             let _ = writeln!(
                 s,
-                "| {} payload, {w}: iceoryx2 e2e p50 within 10 % of the best socket | iceoryx2 {} us vs best socket {} us: {ratio:.2}x | {} |",
-                size(p_small), us(i.e2e_us.p50), us(best), verdict(ratio <= 1.10)
+                "| {} payload, {}: iceoryx2 e2e p50 within 10 % of the best socket | iceoryx2 {} us vs best socket {} us: {ratio:.2}x | {} |",
+                size(p_small), w.name(), us(i.e2e_us.p50), us(best), verdict(ratio <= 1.10)
             );
         }
     }
     if let Some(&subs) = r.subscribers.iter().find(|&&n| n > 0) {
         for &p in r.payloads {
             if let (Some(a), Some(b)) = (
-                find(cells, "iceoryx2", "block", p, 0, 1000.0),
-                find(cells, "iceoryx2", "block", p, subs, 1000.0),
+                find(cells, Transport::Iceoryx2, Wait::Block, p, 0, 1000.0),
+                find(cells, Transport::Iceoryx2, Wait::Block, p, subs, 1000.0),
             ) {
                 let ratio = b.e2e_us.p99 / a.e2e_us.p99;
                 let _ = writeln!(
@@ -295,14 +300,14 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
     }
     if let (Some(best), Some(block)) = (
         best_variant(cells, p_small),
-        find(cells, "iceoryx2", "block", p_small, 0, 1000.0),
+        find(cells, Transport::Iceoryx2, Wait::Block, p_small, 0, 1000.0),
     ) {
         let ratio = block.e2e_us.p50 / best.e2e_us.p50;
         let misses_ok = best.deadline_misses <= best.raw_timer_deadline_misses.unwrap_or(0);
         let _ = writeln!(
             s,
             "| best waiting strategy at least halves the blocking chain's e2e p50, no more deadline misses than the raw timer | best {}/{} {} us vs iceoryx2/block {} us: {ratio:.2}x; misses {} vs timer {} | {} |",
-            best.transport, best.wait, us(best.e2e_us.p50), us(block.e2e_us.p50),
+            best.transport.name(), best.wait.name(), us(best.e2e_us.p50), us(block.e2e_us.p50),
             best.deadline_misses, best.raw_timer_deadline_misses.unwrap_or(0),
             verdict(ratio >= 2.0 && misses_ok)
         );
@@ -317,7 +322,7 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         let _ = writeln!(
             s,
             "| 5 kHz sustained, miss rate <= raw timer's ({}/{}) | {} cycles, {} misses ({:.3} %) vs timer {:.3} % | {} |",
-            c.transport, c.wait, c.cycles, c.deadline_misses, 100.0 * lr, 100.0 * tr, verdict(lr <= tr)
+            c.transport.name(), c.wait.name(), c.cycles, c.deadline_misses, 100.0 * lr, 100.0 * tr, verdict(lr <= tr)
         );
     }
     let _ = writeln!(s);
@@ -335,19 +340,20 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
          | payload | transport | e2e | wake | send | hop | transfer (timed hops) | wake-up |\n|---|---|---|---|---|---|---|---|"
     );
     for &p in r.payloads {
-        for t in ["iceoryx2", "uds", "udp"] {
-            let Some(b) = find(cells, t, "block", p, 0, 1000.0) else {
+        for t in Transport::ALL {
+            let Some(b) = find(cells, t, Wait::Block, p, 0, 1000.0) else {
                 continue;
             };
             let sum = |c: &LoopResult, f: &dyn Fn(&LoopResult) -> f64| f(c);
             let send = sum(b, &|c| c.send_us.values().map(|x| x.p50).sum());
             let hop = sum(b, &|c| c.hop_us.values().map(|x| x.p50).sum());
-            let transfer = find(cells, t, "timed", p, 0, 1000.0)
+            let transfer = find(cells, t, Wait::Timed, p, 0, 1000.0)
                 .map(|c| c.hop_us.values().map(|x| x.p50).sum::<f64>());
             let _ = writeln!(
                 s,
-                "| {} | {t} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
                 size(p),
+                t.name(),
                 us(b.e2e_us.p50),
                 us(b.wake_us.p50),
                 us(send),
@@ -389,18 +395,19 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
             "## What fan-out costs (block, 1 kHz)\n\n| payload | transport | e2e p50 0 -> {subs} subs | e2e p99 0 -> {subs} subs | send p50 (3 topics) 0 -> {subs} subs | delivered to passive subscribers |\n|---|---|---|---|---|---|"
         );
         for &p in r.payloads {
-            for t in ["iceoryx2", "uds", "udp"] {
+            for t in Transport::ALL {
                 let (Some(a), Some(b)) = (
-                    find(cells, t, "block", p, 0, 1000.0),
-                    find(cells, t, "block", p, subs, 1000.0),
+                    find(cells, t, Wait::Block, p, 0, 1000.0),
+                    find(cells, t, Wait::Block, p, subs, 1000.0),
                 ) else {
                     continue;
                 };
                 let send = |c: &LoopResult| c.send_us.values().map(|x| x.p50).sum::<f64>();
                 let _ = writeln!(
                     s,
-                    "| {} | {t} | {} -> {} ({:.2}x) | {} -> {} ({:.2}x) | {} -> {} | {:.1} % (send drops {}, gaps {}) |",
+                    "| {} | {} | {} -> {} ({:.2}x) | {} -> {} ({:.2}x) | {} -> {} | {:.1} % (send drops {}, gaps {}) |",
                     size(p),
+                    t.name(),
                     us(a.e2e_us.p50), us(b.e2e_us.p50), b.e2e_us.p50 / a.e2e_us.p50,
                     us(a.e2e_us.p99), us(b.e2e_us.p99), b.e2e_us.p99 / a.e2e_us.p99,
                     us(send(a)), us(send(b)),

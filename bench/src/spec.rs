@@ -1,84 +1,35 @@
-//! What one benchmark run measures: decided entirely before any process starts, passed to
-//! every stage process as JSON, so that all of them agree on the graph (copper-rs's
-//! static-first rule: nothing is discovered on the timed path).
+//! What one benchmark run measures: decided before any process starts and written into the
+//! stack configuration every process reads, so that all of them agree on the graph
+//! (copper-rs's static-first rule: nothing is discovered on the timed path). A benchmark run
+//! is the stack itself — the same services, stages and samples — configured without a logger,
+//! with the chosen transport, waiting strategy, payload and passive subscribers.
 
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::Path;
 use thiserror::Error;
+use trms_contract::stack::{Mode, StackConfig, Transport, Wait, MAX_EXTRA_SUBSCRIBERS};
 
-/// How samples travel between the stage processes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum TransportKind {
-    /// iceoryx2 publish-subscribe in shared memory (zero-copy), woken by an iceoryx2 event.
-    Iceoryx2,
-    /// Unix domain datagram sockets, one connected socket per receiver.
-    Uds,
-    /// UDP on 127.0.0.1, one connected socket per receiver, messages split into datagrams of
-    /// at most 65,000 bytes.
-    Udp,
-}
-
-/// How a stage waits for its input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum WaitKind {
-    /// Sleep in the kernel until woken by the sender (iceoryx2 listener, blocking `recv`).
-    Block,
-    /// Busy-poll the input until it arrives (burns the core the whole time).
-    Spin,
-    /// Busy-poll for `spin_us`, then block.
-    Hybrid,
-    /// Time-triggered: sleep until just before the input is due (offset learned from the
-    /// measured arrivals and the timer's own lateness), busy-poll briefly, then block.
-    Timed,
-}
-
-impl TransportKind {
-    pub const ALL: [TransportKind; 3] = [Self::Iceoryx2, Self::Uds, Self::Udp];
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Iceoryx2 => "iceoryx2",
-            Self::Uds => "uds",
-            Self::Udp => "udp",
-        }
-    }
-}
-
-impl WaitKind {
-    pub const ALL: [WaitKind; 4] = [Self::Block, Self::Spin, Self::Hybrid, Self::Timed];
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Block => "block",
-            Self::Spin => "spin",
-            Self::Hybrid => "hybrid",
-            Self::Timed => "timed",
-        }
-    }
-}
-
-/// Largest message the benchmark sends (the matrix goes up to 64 KiB).
-pub const MAX_PAYLOAD_BYTES: usize = 1 << 20;
+/// Largest message the benchmark sends.
+pub const MAX_PAYLOAD_BYTES: usize = trms_contract::stack::MAX_PAYLOAD_BYTES;
 /// Highest loop rate accepted (the loop needs a few tens of microseconds per cycle here).
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct LoopSpec {
-    pub transport: TransportKind,
-    pub wait: WaitKind,
-    /// Loop rate; 0 runs back-to-back (each tick starts when the previous command arrived).
+    pub transport: Transport,
+    pub wait: Wait,
+    /// Loop rate; 0 runs back-to-back (lockstep: each tick starts when the previous
+    /// command arrived), for `duration_s` of simulated time at the core's 1 kHz.
     pub rate_hz: f64,
     pub duration_s: f64,
-    /// Passive subscribers (separate processes) on each of the three topics.
+    /// Passive subscribers (separate processes) on each of the three loop topics.
     pub extra_subscribers: usize,
-    /// Requested message size; a message is never smaller than its sample.
+    /// Requested message size; a message is never smaller than its sample plus one byte.
     pub payload_bytes: usize,
     /// Busy-poll budget of the hybrid strategy, us.
     pub spin_us: u64,
-    /// iceoryx2 prefix of this run (unique per run).
-    pub prefix: String,
-    /// Where the stages meet (socket files, port files, ready marks) and leave results.
-    pub rendezvous: PathBuf,
+    /// SCHED_FIFO priority of the loop threads (0: SCHED_OTHER).
+    pub rt_priority: u8,
 }
 
 #[derive(Debug, Error, PartialEq)]
@@ -89,10 +40,12 @@ pub enum SpecError {
     Duration(f64),
     #[error("--payload must be between 1 and {MAX_PAYLOAD_BYTES} bytes, got {0}")]
     Payload(usize),
-    #[error("--extra-subscribers must be at most 12, got {0}")]
+    #[error("--extra-subscribers must be at most {MAX_EXTRA_SUBSCRIBERS}, got {0}")]
     Subscribers(usize),
     #[error("--spin-us must be at most 1000, got {0}")]
     Spin(u64),
+    #[error("--rt-priority must be at most 99, got {0}")]
+    Priority(u8),
 }
 
 impl LoopSpec {
@@ -108,14 +61,18 @@ impl LoopSpec {
         if self.payload_bytes == 0 || self.payload_bytes > MAX_PAYLOAD_BYTES {
             return Err(SpecError::Payload(self.payload_bytes));
         }
-        if self.extra_subscribers > 12 {
+        if self.extra_subscribers > MAX_EXTRA_SUBSCRIBERS {
             return Err(SpecError::Subscribers(self.extra_subscribers));
         }
         if self.spin_us > 1000 {
             return Err(SpecError::Spin(self.spin_us));
         }
+        if self.rt_priority > 99 {
+            return Err(SpecError::Priority(self.rt_priority));
+        }
         Ok(())
     }
+
     /// Loop period, ns (0 back-to-back).
     pub fn period_ns(&self) -> u64 {
         if self.rate_hz > 0.0 {
@@ -124,17 +81,38 @@ impl LoopSpec {
             0
         }
     }
-    /// Ticks the plant runs (back-to-back runs stop on time instead).
-    pub fn ticks(&self) -> u64 {
-        if self.rate_hz > 0.0 {
-            (self.duration_s * self.rate_hz).round().max(1.0) as u64
-        } else {
-            u64::MAX
-        }
-    }
+
     /// One label for tables and plot legends.
     pub fn label(&self) -> String {
         format!("{}/{}", self.transport.name(), self.wait.name())
+    }
+
+    /// The stack configuration of this run: the defaults, with this run's transport, waits,
+    /// rate, payload and subscribers, no logger, and its own instance, prefix and directory.
+    pub fn stack_config(&self, tag: &str, dir: &Path) -> StackConfig {
+        let mut c = StackConfig::default();
+        let s = &mut c.stack;
+        s.instance = format!("bench{tag}");
+        s.iceoryx_prefix = format!("trmsb{tag}_");
+        s.transport = self.transport;
+        s.wait = self.wait;
+        s.spin_us = self.spin_us;
+        s.payload_bytes = self.payload_bytes;
+        s.logger = false;
+        s.extra_subscribers = self.extra_subscribers;
+        s.rt_priority = self.rt_priority;
+        s.log_dir = dir.to_string_lossy().into_owned();
+        s.socket_dir = dir.join("s").to_string_lossy().into_owned();
+        s.wait_for_peers_ms = 20_000;
+        if self.rate_hz > 0.0 {
+            s.mode = Mode::Realtime;
+            c.core.loop_.rate_hz = self.rate_hz;
+            // A deadline miss is a command that did not arrive within the period.
+            s.deadlines_us.e2e = (self.period_ns() / 1000).max(1);
+        } else {
+            s.mode = Mode::Lockstep;
+        }
+        c
     }
 }
 
@@ -144,15 +122,14 @@ mod tests {
 
     fn spec() -> LoopSpec {
         LoopSpec {
-            transport: TransportKind::Uds,
-            wait: WaitKind::Block,
+            transport: Transport::Uds,
+            wait: Wait::Block,
             rate_hz: 1000.0,
             duration_s: 1.0,
             extra_subscribers: 0,
             payload_bytes: 64,
             spin_us: 50,
-            prefix: "x_".into(),
-            rendezvous: "/tmp/x".into(),
+            rt_priority: 0,
         }
     }
 
@@ -175,10 +152,19 @@ mod tests {
     }
 
     #[test]
-    fn spec_round_trips_through_json() {
-        let s = spec();
-        let j = serde_json::to_string(&s).unwrap();
-        assert!(j.contains("\"uds\"") && j.contains("\"block\""));
-        assert_eq!(serde_json::from_str::<LoopSpec>(&j).unwrap(), s);
+    fn the_run_is_a_stack_configuration_that_validates() {
+        let dir = Path::new("/tmp/trmsb.1.2");
+        let mut s = spec();
+        s.extra_subscribers = 3;
+        let c = s.stack_config("1x2", dir);
+        c.validate().unwrap();
+        assert!(!c.stack.logger);
+        assert_eq!(c.stack.extra_subscribers, 3);
+        assert_eq!(c.stack.deadlines_us.e2e, 1000);
+        s.rate_hz = 0.0;
+        assert_eq!(s.stack_config("x", dir).stack.mode, Mode::Lockstep);
+        // Round trip through the file every process reads.
+        let back = StackConfig::from_toml_str(&c.to_toml_string()).unwrap();
+        assert_eq!(back.stack, c.stack);
     }
 }

@@ -19,6 +19,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
+pub use trms_contract::summary::Resumed;
+use trms_core::gate::GateCounters;
 use trms_core::model::RateState;
 use trms_core::Axes;
 
@@ -31,22 +33,7 @@ pub const MAX_AGE: Duration = Duration::from_secs(30);
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Counters {
     pub ticks: u64,
-    pub applied: u64,
-    pub missing: u64,
-    pub stale: u64,
-    pub invalid: u64,
-    pub safe_entries: u64,
-    pub max_detection: u64,
-    pub invalid_applied: u64,
-}
-
-/// One restart of the plant: the ticks from `from_tick` (the checkpoint's next tick) to
-/// `at_tick` (the first tick of the new process) were not run by the loop (the few after
-/// the checkpoint may have been, by the dead process, before it died).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Resumed {
-    pub from_tick: u64,
-    pub at_tick: u64,
+    pub gate: GateCounters,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -137,15 +124,16 @@ impl Writer {
         let v = [
             x.angle.h, x.angle.v, x.rate.h, x.rate.v, x.rotor.h, x.rotor.v,
         ];
+        let g = &c.gate;
         let u = [
             c.ticks,
-            c.applied,
-            c.missing,
-            c.stale,
-            c.invalid,
-            c.safe_entries,
-            c.max_detection,
-            c.invalid_applied,
+            g.applied,
+            g.missing,
+            g.stale,
+            g.invalid,
+            g.safe_entries,
+            g.max_detection,
+            g.invalid_applied,
             next_k,
             now_ns,
         ];
@@ -225,13 +213,15 @@ fn persist(
             rotor: [f(4), f(5)],
             counters: Counters {
                 ticks: v[6],
-                applied: v[7],
-                missing: v[8],
-                stale: v[9],
-                invalid: v[10],
-                safe_entries: v[11],
-                max_detection: v[12],
-                invalid_applied: v[13],
+                gate: GateCounters {
+                    applied: v[7],
+                    missing: v[8],
+                    stale: v[9],
+                    invalid: v[10],
+                    safe_entries: v[11],
+                    max_detection: v[12],
+                    invalid_applied: v[13],
+                },
             },
             next_k: v[14],
             captured_ns: v[15],
@@ -267,9 +257,10 @@ mod tests {
         };
         let c = Counters {
             ticks: 77,
-            missing: 3,
-            invalid_applied: 0,
-            ..Default::default()
+            gate: GateCounters {
+                missing: 3,
+                ..Default::default()
+            },
         };
         w.publish(78, &x, &c, 5_000);
         std::thread::sleep(EVERY * 4);

@@ -8,10 +8,11 @@
 //! writes fail over configured windows of run time (`[stack.io_faults]`).
 
 use thiserror::Error;
+use trms_contract::stack::IoFaults;
+use trms_core::gate::SafeCause;
 use trms_core::model::RateState;
 use trms_core::plant::{Measurement, Plant, Sensor};
 use trms_core::Axes;
-use trms_ipc::stack::IoFaults;
 
 #[derive(Debug, Error, Clone, Copy, PartialEq, Eq)]
 pub enum RigError {
@@ -19,6 +20,16 @@ pub enum RigError {
     Read,
     #[error("actuator write failed")]
     Write,
+}
+
+impl RigError {
+    /// The safe-state cause it stands for.
+    pub fn cause(self) -> SafeCause {
+        match self {
+            RigError::Read => SafeCause::SensorRead,
+            RigError::Write => SafeCause::ActuatorWrite,
+        }
+    }
 }
 
 pub trait Rig {
@@ -33,6 +44,9 @@ pub trait Rig {
     fn write(&mut self, k: u64, duty: Axes<f64>) -> Result<(), RigError>;
     /// One tick of `dt` seconds passes (a simulator integrates; hardware does nothing).
     fn pass(&mut self, dt: f64);
+    /// The true state, where the rig knows it (a simulator; what a restarted plant resumes
+    /// from). Hardware keeps its own state: the beam does not forget where it is.
+    fn truth(&self) -> Option<RateState>;
 }
 
 /// The simulated rig: the core's plant model behind the same boundary as hardware.
@@ -54,9 +68,6 @@ impl SimRig {
             dt,
             driven: Axes::splat(0.0),
         }
-    }
-    pub fn state(&self) -> RateState {
-        self.plant.state()
     }
 }
 
@@ -81,6 +92,9 @@ impl Rig for SimRig {
     }
     fn pass(&mut self, dt: f64) {
         self.plant.advance(self.driven, dt);
+    }
+    fn truth(&self) -> Option<RateState> {
+        Some(self.plant.state())
     }
 }
 

@@ -4,8 +4,10 @@
 //! 1 for a run-time failure (unreadable file, bad configuration, bad CSV), 2 for a usage error.
 
 mod cmd;
+mod faults;
 mod plot;
 mod report;
+mod stack;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -63,11 +65,7 @@ fn print_config(a: &ConfigArgs) -> anyhow::Result<()> {
     } else if a.stack {
         print!(
             "{}",
-            trms_ipc::stack::StackConfig {
-                stack: Default::default(),
-                core: Default::default(),
-            }
-            .to_toml_string()
+            trms_contract::stack::StackConfig::default().to_toml_string()
         );
     } else {
         print!("{}", trms_core::config::Config::default().to_toml_string());
@@ -76,7 +74,8 @@ fn print_config(a: &ConfigArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    // A usage error is one line and exit status 2, like every other error of this tool.
+    let cli: Cli = trms_runtime::service::parse_args();
     let result = match cli.command {
         Command::Sim(a) => cmd::sim::run(a),
         Command::Run(a) => cmd::run::run(a),
@@ -91,13 +90,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // One line, whatever the underlying error printed (parsers like to wrap).
-            let msg = format!("{e:#}");
-            let msg: Vec<&str> = msg
-                .lines()
-                .map(str::trim)
-                .filter(|l| !l.is_empty())
-                .collect();
-            eprintln!("trms: error: {}", msg.join("; "));
+            eprintln!(
+                "trms: error: {}",
+                trms_runtime::service::one_line(&format!("{e:#}"))
+            );
             ExitCode::FAILURE
         }
     }

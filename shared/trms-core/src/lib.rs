@@ -19,10 +19,12 @@
 //! - [`indices`]: tracking and control indices.
 //! - [`config`]: the whole run configuration (TOML), with validation.
 //! - [`sim`]: the closed loop in-process, with the one-sample computation delay.
+//! - [`gate`]: the plant's safety gate (which duty reaches the rotors).
 
 pub mod axes;
 pub mod config;
 pub mod control;
+pub mod gate;
 pub mod indices;
 pub mod levant;
 pub mod lti;
@@ -35,3 +37,26 @@ pub mod scenario;
 pub mod sim;
 
 pub use axes::Axes;
+
+/// A name that is not one of a closed set (a scenario, a control law).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{given}` (expected one of: {})", expected.join(", "))]
+pub struct UnknownName {
+    pub what: &'static str,
+    pub given: String,
+    pub expected: Vec<&'static str>,
+}
+
+impl UnknownName {
+    pub fn new<const N: usize>(
+        what: &'static str,
+        given: &str,
+        expected: [&'static str; N],
+    ) -> Self {
+        Self {
+            what,
+            given: given.to_string(),
+            expected: expected.to_vec(),
+        }
+    }
+}

@@ -14,11 +14,13 @@ use crate::plant::{Faults, LoadTorque, ThrustLoss};
 use crate::reference::Shape;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum ScenarioName {
     Square,
     Sine,
     Stabilize,
     StabilizeLoe,
+    #[cfg_attr(feature = "cli", value(name = "stabilize-loe-50"))]
     StabilizeLoe50,
     ExpSine,
     ExpLoad,
@@ -53,17 +55,13 @@ impl ScenarioName {
 }
 
 impl std::str::FromStr for ScenarioName {
-    type Err = String;
+    type Err = crate::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         ScenarioName::ALL
             .into_iter()
             .find(|n| n.name() == s)
             .ok_or_else(|| {
-                let names: Vec<&str> = ScenarioName::ALL.iter().map(|n| n.name()).collect();
-                format!(
-                    "unknown scenario `{s}` (expected one of: {})",
-                    names.join(", ")
-                )
+                crate::UnknownName::new("scenario", s, ScenarioName::ALL.map(|n| n.name()))
             })
     }
 }

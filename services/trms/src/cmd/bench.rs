@@ -8,8 +8,9 @@ use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 use trms_bench::driver::{run_loop, Launcher, LoopResult, LoopRun};
 use trms_bench::report::{self, Machine, MatrixReport};
-use trms_bench::spec::{LoopSpec, TransportKind, WaitKind};
-use trms_bench::stages::Role;
+use trms_bench::spec::LoopSpec;
+use trms_contract::stack::{StackConfig, Transport, Wait};
+use trms_contract::topic::Topic;
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -25,17 +26,20 @@ enum BenchCommand {
     /// Every variant: transports x waiting strategies x {0, 8} passive subscribers x payloads
     /// {64 B, 4 KiB, 64 KiB} at 1 kHz, plus 5 kHz for the best variant; one Markdown report.
     Matrix(MatrixArgs),
-    /// (internal) one stage process of a benchmark run.
+    /// (internal) a passive subscriber of a benchmark run.
     #[command(hide = true)]
-    Stage(StageArgs),
+    Passive(PassiveArgs),
+    /// (internal) the raw timer of a benchmark run.
+    #[command(hide = true)]
+    Timer(TimerArgs),
 }
 
 #[derive(Args)]
 struct LoopArgs {
     #[arg(long, value_enum, default_value = "iceoryx2")]
-    transport: TransportKind,
+    transport: Transport,
     #[arg(long, value_enum, default_value = "block")]
-    wait: WaitKind,
+    wait: Wait,
     /// Loop rate in Hz; 0 runs back-to-back (throughput).
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
@@ -51,6 +55,9 @@ struct LoopArgs {
     /// Busy-poll budget of the hybrid strategy, us.
     #[arg(long, default_value_t = 50)]
     spin_us: u64,
+    /// SCHED_FIFO priority of the loop threads (0: SCHED_OTHER; needs the privilege).
+    #[arg(long, default_value_t = 0)]
+    rt_priority: u8,
     /// Directory for summary.json, the .hgrm files and latency.png
     /// (default runs/bench-loop-<transport>-<wait>-<pid>).
     #[arg(long)]
@@ -79,36 +86,63 @@ struct MatrixArgs {
 }
 
 #[derive(Args)]
-struct StageArgs {
+struct PassiveArgs {
     #[arg(long)]
-    role: String,
+    config: PathBuf,
     #[arg(long)]
-    spec: String,
+    index: usize,
+    /// Give up after this many seconds at the latest.
+    #[arg(long)]
+    max_s: f64,
+}
+
+#[derive(Args)]
+struct TimerArgs {
+    #[arg(long)]
+    period_ns: u64,
+    #[arg(long)]
+    duration: f64,
+    #[arg(long, default_value_t = 0)]
+    rt_priority: u8,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchCommand::Loop(l) => bench_loop(l),
         BenchCommand::Matrix(m) => matrix(m),
-        BenchCommand::Stage(s) => {
-            let role = Role::parse(&s.role).with_context(|| format!("unknown role {}", s.role))?;
-            let spec: LoopSpec = serde_json::from_str(&s.spec).context("stage spec")?;
-            trms_bench::stages::run(role, &spec).map_err(|e| anyhow::anyhow!("{}: {e}", s.role))
+        BenchCommand::Passive(p) => {
+            let cfg = StackConfig::load(&p.config)?;
+            Ok(trms_bench::roles::passive(&cfg, p.index, p.max_s)?)
+        }
+        BenchCommand::Timer(t) => {
+            if t.period_ns == 0 || !(t.duration.is_finite() && t.duration > 0.0) {
+                bail!("the timer needs a positive period and duration");
+            }
+            Ok(trms_bench::roles::timer(
+                t.period_ns,
+                t.duration,
+                t.rt_priority,
+                &t.out,
+            )?)
         }
     }
 }
 
-fn launcher() -> anyhow::Result<Launcher> {
+pub fn launcher() -> anyhow::Result<Launcher> {
+    let exe = std::env::current_exe().context("own executable path")?;
+    let bin_dir = exe.parent().context("executable directory")?.to_path_buf();
     Ok(Launcher {
-        exe: std::env::current_exe().context("own executable path")?,
-        args: vec!["bench".into(), "stage".into()],
-        stop: trms_ipc::cli::stop_flag(),
+        trms: exe,
+        bin_dir,
+        stop: trms_runtime::service::stop_flag(),
     })
 }
 
 fn spec(
-    transport: TransportKind,
-    wait: WaitKind,
+    transport: Transport,
+    wait: Wait,
     rate: f64,
     duration: f64,
     subs: usize,
@@ -123,8 +157,7 @@ fn spec(
         extra_subscribers: subs,
         payload_bytes: payload,
         spin_us,
-        prefix: String::new(),
-        rendezvous: PathBuf::new(),
+        rt_priority: 0,
     }
 }
 
@@ -142,7 +175,7 @@ fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<crate::plot::Curve
 }
 
 fn bench_loop(a: LoopArgs) -> anyhow::Result<()> {
-    let s = spec(
+    let mut s = spec(
         a.transport,
         a.wait,
         a.rate,
@@ -151,6 +184,7 @@ fn bench_loop(a: LoopArgs) -> anyhow::Result<()> {
         a.payload,
         a.spin_us,
     );
+    s.rt_priority = a.rt_priority;
     s.validate()?;
     let out = a.out.unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -179,7 +213,7 @@ fn bench_loop(a: LoopArgs) -> anyhow::Result<()> {
             a.rate,
             run.result
                 .message_bytes
-                .get("measurement")
+                .get(&Topic::Measurement)
                 .copied()
                 .unwrap_or(0),
             a.extra_subscribers
@@ -207,19 +241,22 @@ fn bench_loop(a: LoopArgs) -> anyhow::Result<()> {
 fn print_loop(r: &LoopResult, out: &Path) {
     println!(
         "{}/{} at {} Hz, {} cycles ({:.0} cycles/s), message {} B, {} passive subscribers",
-        r.transport,
-        r.wait,
+        r.transport.name(),
+        r.wait.name(),
         r.rate,
         r.cycles,
         r.cycles_per_s,
-        r.message_bytes.get("measurement").copied().unwrap_or(0),
+        r.message_bytes
+            .get(&Topic::Measurement)
+            .copied()
+            .unwrap_or(0),
         r.extra_subscribers
     );
     println!(
         "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
         "us", "p50", "p90", "p99", "p99.9", "p99.99", "max", "count"
     );
-    let row = |n: &str, s: &trms_ipc::timing::LatencySummary| {
+    let row = |n: &str, s: &trms_contract::summary::LatencySummary| {
         println!(
             "{:<22} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>10}",
             n, s.p50, s.p90, s.p99, s.p999, s.p9999, s.max, s.count
@@ -227,10 +264,10 @@ fn print_loop(r: &LoopResult, out: &Path) {
     };
     row("end-to-end", &r.e2e_us);
     for (k, v) in &r.hop_us {
-        row(&format!("hop {k}"), v);
+        row(&format!("hop {}", k.name()), v);
     }
     for (k, v) in &r.send_us {
-        row(&format!("send {k}"), v);
+        row(&format!("send {}", k.name()), v);
     }
     row("plant tick lateness", &r.wake_us);
     if let Some(t) = &r.raw_timer_us {
@@ -257,14 +294,17 @@ fn print_loop(r: &LoopResult, out: &Path) {
 /// Where the matrix keeps one cell's files (also how `--resume` finds it).
 fn cell_dir(
     out: &Path,
-    transport: &str,
-    wait: &str,
+    transport: Transport,
+    wait: Wait,
     payload: usize,
     subs: usize,
     rate: f64,
 ) -> PathBuf {
-    out.join("cells")
-        .join(format!("{transport}-{wait}-{payload}B-{subs}subs-{rate}Hz"))
+    out.join("cells").join(format!(
+        "{}-{}-{payload}B-{subs}subs-{rate}Hz",
+        transport.name(),
+        wait.name()
+    ))
 }
 
 const PAYLOADS: [usize; 3] = [64, 4096, 65536];
@@ -282,8 +322,8 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
     let mut plan: Vec<LoopSpec> = Vec::new();
     for &subs in &SUBSCRIBERS {
         for &p in &PAYLOADS {
-            for t in TransportKind::ALL {
-                for w in WaitKind::ALL {
+            for t in Transport::ALL {
+                for w in Wait::ALL {
                     plan.push(spec(t, w, 1000.0, dur, subs, p, 50));
                 }
             }
@@ -308,8 +348,8 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
         ));
         let dir = cell_dir(
             &out,
-            s.transport.name(),
-            s.wait.name(),
+            s.transport,
+            s.wait,
             s.payload_bytes,
             s.extra_subscribers,
             s.rate_hz,
@@ -339,8 +379,8 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
     bar.set_message("warm-up (discarded)");
     run_loop(
         spec(
-            TransportKind::Iceoryx2,
-            WaitKind::Block,
+            Transport::Iceoryx2,
+            Wait::Block,
             1000.0,
             dur.min(1.0),
             0,
@@ -356,14 +396,12 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
     }
     // 5 kHz: the best variant (lowest e2e p50 at 64 B) and the blocking iceoryx2 chain as
     // the reference (or, if that is the best, the runner-up).
-    let parse_t = |n: &str| TransportKind::ALL.into_iter().find(|t| t.name() == n);
-    let parse_w = |n: &str| WaitKind::ALL.into_iter().find(|w| w.name() == n);
-    let ranked: Vec<(TransportKind, WaitKind)> = report::ranked(&cells, PAYLOADS[0])
+    let ranked: Vec<(Transport, Wait)> = report::ranked(&cells, PAYLOADS[0])
         .iter()
-        .filter_map(|c| Some((parse_t(&c.transport)?, parse_w(&c.wait)?)))
+        .map(|c| (c.transport, c.wait))
         .collect();
     let best = *ranked.first().context("no 1 kHz cells")?;
-    let reference = (TransportKind::Iceoryx2, WaitKind::Block);
+    let reference = (Transport::Iceoryx2, Wait::Block);
     let second = if best == reference {
         ranked.get(1).copied().unwrap_or(reference)
     } else {
@@ -383,9 +421,9 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
                 .iter()
                 .filter(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
             {
-                let dir = cell_dir(&out, &c.transport, &c.wait, p, subs, c.rate);
+                let dir = cell_dir(&out, c.transport, c.wait, p, subs, c.rate);
                 series.push((
-                    format!("{}/{}", c.transport, c.wait),
+                    format!("{}/{}", c.transport.name(), c.wait.name()),
                     plot::read_hgrm(&dir.join("e2e.hgrm")),
                 ));
             }
@@ -393,7 +431,7 @@ fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
                 .iter()
                 .find(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
             {
-                let dir = cell_dir(&out, &t.transport, &t.wait, p, subs, t.rate);
+                let dir = cell_dir(&out, t.transport, t.wait, p, subs, t.rate);
                 series.push((
                     "raw timer".into(),
                     plot::read_hgrm(&dir.join("raw_timer.hgrm")),

@@ -7,16 +7,19 @@
 //!     trms inject rogue-command nan --count 50 --run DIR   publish bad commands
 //!     trms inject hog --cpus 2 --for 2000            busy threads on every core
 
-use anyhow::{bail, Context};
-use clap::{Args, Subcommand};
+use anyhow::Context;
+use clap::{Args, Subcommand, ValueEnum};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use trms_ipc::ports::{node, open, send, Topic};
-use trms_ipc::samples::{CommandV1, MeasurementV1, Stamp};
-use trms_ipc::stack::StackConfig;
-use trms_ipc::timing::now_ns;
+use trms_contract::run::{Pids, PIDS_FILE, STACK_FILE};
+use trms_contract::samples::{CommandV1, MeasurementV1, Stamp};
+use trms_contract::stack::StackConfig;
+use trms_contract::summary::read_json;
+use trms_contract::topic::ServiceId;
+use trms_runtime::clock::now_ns;
+use trms_runtime::transport::{Endpoint, Msg, Ports, Wake};
 
 #[derive(Args)]
 pub struct InjectArgs {
@@ -28,21 +31,24 @@ pub struct InjectArgs {
 enum Fault {
     /// SIGKILL a service.
     Kill {
-        service: String,
+        #[arg(value_enum)]
+        service: ServiceId,
         #[arg(long)]
         run: PathBuf,
     },
     /// SIGSTOP a service, then SIGCONT after --for milliseconds.
     Stop {
-        service: String,
+        #[arg(value_enum)]
+        service: ServiceId,
         #[arg(long = "for")]
         for_ms: u64,
         #[arg(long)]
         run: PathBuf,
     },
-    /// Publish bad commands on the command service: nan, out-of-range or stale.
+    /// Publish bad commands on the command topic, timed to the plant's ticks.
     RogueCommand {
-        kind: String,
+        #[arg(value_enum)]
+        kind: Rogue,
         #[arg(long, default_value_t = 100)]
         count: u64,
         #[arg(long)]
@@ -57,25 +63,50 @@ enum Fault {
     },
 }
 
-fn pid_of(run: &Path, service: &str) -> anyhow::Result<Pid> {
-    let p = run.join("pids.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| {
-            format!("cannot read {} (is a stack running there?)", p.display())
-        })?)?;
-    let pid = v[service].as_u64().with_context(|| {
-        format!(
-            "no service `{service}` in {} (plant, observer, controller, logger)",
-            p.display()
-        )
-    })?;
-    Ok(Pid::from_raw(pid as i32))
+/// What a rogue publisher sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Rogue {
+    /// A NaN duty for the current tick.
+    Nan,
+    /// A duty outside [-1, 1] for the current tick.
+    OutOfRange,
+    /// A valid duty for a tick five ticks ago.
+    Stale,
+}
+
+impl Rogue {
+    fn command(self, k: u64) -> CommandV1 {
+        let (seq, duty) = match self {
+            Rogue::Nan => (k, [f64::NAN, 0.5]),
+            Rogue::OutOfRange => (k, [0.1, 7.0]),
+            Rogue::Stale => (k.saturating_sub(5), [0.3, 0.9]),
+        };
+        CommandV1 {
+            stamp: Stamp {
+                seq,
+                ..Default::default()
+            },
+            duty,
+            ..Default::default()
+        }
+    }
+}
+
+/// The process of `service` in the stack running in `run`.
+pub fn pid_of(run: &Path, service: ServiceId) -> anyhow::Result<Pid> {
+    let p = run.join(PIDS_FILE);
+    let pids: Pids = read_json(&p)
+        .with_context(|| format!("cannot read {} (is a stack running there?)", p.display()))?;
+    let pid = pids
+        .get(&service)
+        .with_context(|| format!("no {service} in {}", p.display()))?;
+    Ok(Pid::from_raw(*pid as i32))
 }
 
 pub fn run(a: InjectArgs) -> anyhow::Result<()> {
     match a.fault {
         Fault::Kill { service, run } => {
-            kill(pid_of(&run, &service)?, Signal::SIGKILL)
+            kill(pid_of(&run, service)?, Signal::SIGKILL)
                 .with_context(|| format!("cannot kill {service}"))?;
         }
         Fault::Stop {
@@ -83,82 +114,56 @@ pub fn run(a: InjectArgs) -> anyhow::Result<()> {
             for_ms,
             run,
         } => {
-            let pid = pid_of(&run, &service)?;
+            let pid = pid_of(&run, service)?;
             kill(pid, Signal::SIGSTOP).with_context(|| format!("cannot stop {service}"))?;
             std::thread::sleep(Duration::from_millis(for_ms));
             kill(pid, Signal::SIGCONT).with_context(|| format!("cannot continue {service}"))?;
         }
-        Fault::RogueCommand { kind, count, run } => rogue(&kind, count, &run)?,
-        Fault::Hog { cpus, for_ms } => {
-            let end = Instant::now() + Duration::from_millis(for_ms);
-            let threads: Vec<_> = (0..cpus.max(1))
-                .map(|_| {
-                    std::thread::spawn(move || {
-                        let mut x = 0u64;
-                        while Instant::now() < end {
-                            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-                            std::hint::black_box(x);
-                        }
-                    })
-                })
-                .collect();
-            for t in threads {
-                let _ = t.join();
-            }
-        }
+        Fault::RogueCommand { kind, count, run } => rogue(kind, count, &run)?,
+        Fault::Hog { cpus, for_ms } => hog(cpus, Duration::from_millis(for_ms)),
     }
     Ok(())
 }
 
-/// A separate publisher on the command service, sending `count` bad commands timed to the
-/// plant's ticks (it follows the measurements): NaN duty, duty out of [-1, 1], or a stale seq.
-fn rogue(kind: &str, count: u64, run: &Path) -> anyhow::Result<()> {
-    let make: fn(u64) -> CommandV1 = match kind {
-        "nan" => |k| CommandV1 {
-            stamp: Stamp {
-                seq: k,
-                ..Default::default()
-            },
-            duty: [f64::NAN, 0.5],
-            ..Default::default()
-        },
-        "out-of-range" => |k| CommandV1 {
-            stamp: Stamp {
-                seq: k,
-                ..Default::default()
-            },
-            duty: [0.1, 7.0],
-            ..Default::default()
-        },
-        "stale" => |k| CommandV1 {
-            stamp: Stamp {
-                seq: k.saturating_sub(5),
-                ..Default::default()
-            },
-            duty: [0.3, 0.9],
-            ..Default::default()
-        },
-        _ => bail!("unknown rogue command `{kind}` (expected nan, out-of-range or stale)"),
-    };
-    let p = run.join("stack.toml");
-    let cfg = StackConfig::from_toml_str(
-        &std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?,
-    )?;
-    let n = node(&cfg.iceoryx()?, "rogue")?;
-    let (msub, mlis) =
-        open::<MeasurementV1>(&n, &cfg.stack.instance, Topic::Measurement)?.subscriber(16)?;
-    let (cpub, cnot) = open::<CommandV1>(&n, &cfg.stack.instance, Topic::Command)?.publisher()?;
+fn hog(cpus: usize, d: Duration) {
+    let end = Instant::now() + d;
+    let threads: Vec<_> = (0..cpus.max(1))
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while Instant::now() < end {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+    for t in threads {
+        let _ = t.join();
+    }
+}
+
+/// A separate publisher on the command topic, sending `count` bad commands timed to the
+/// plant's ticks (it follows the measurements).
+fn rogue(kind: Rogue, count: u64, run: &Path) -> anyhow::Result<()> {
+    let cfg = StackConfig::load(&run.join(STACK_FILE))?;
+    let ports = Ports::open(&cfg, Endpoint::Tool("rogue"))?;
+    let mut meas = ports.subscriber::<MeasurementV1>(Wake::Woken, 16)?;
+    let mut cmds = ports.publisher::<CommandV1>()?;
     let mut sent = 0;
     let give_up = now_ns() + 30_000_000_000;
     while sent < count && now_ns() < give_up {
-        let _ = mlis.timed_wait(|_| {}, Duration::from_millis(100));
-        while let Ok(Some(s)) = msub.receive() {
-            let mut c = make(s.payload().stamp.seq);
+        if let Some(Msg::Whole(m)) = meas.receive_blocking(Duration::from_millis(100))? {
+            let mut c = kind.command(m.stamp.seq);
             c.stamp.published_ns = now_ns();
-            send(&cpub, &cnot, c);
+            cmds.publish(&c);
             sent += 1;
         }
     }
-    println!("sent {sent} {kind} commands");
+    println!(
+        "sent {sent} {} commands",
+        kind.to_possible_value()
+            .map_or("rogue".into(), |v| v.get_name().to_string())
+    );
     Ok(())
 }

@@ -6,8 +6,9 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 use std::path::PathBuf;
-use trms_ipc::binlog::{from_bytes, read_all, Kind, ReadReport};
-use trms_ipc::samples::{CommandV1, EstimateV1, MeasurementV1, END_OF_RUN};
+use trms_contract::binlog::{read_all, Frame, ReadReport};
+use trms_contract::samples::END_OF_RUN;
+use trms_contract::topic::Topic as Kind;
 
 #[derive(Args)]
 pub struct LogArgs {
@@ -52,24 +53,12 @@ pub fn run(a: LogArgs) -> anyhow::Result<()> {
     let f = std::fs::File::open(&a.file)
         .with_context(|| format!("cannot read {}", a.file.display()))?;
     let (mut m, mut e, mut c) = (Topic::default(), Topic::default(), Topic::default());
-    let read = read_all(std::io::BufReader::new(f), |k, p| match k {
-        Kind::Measurement => {
-            if let Some(s) = from_bytes::<MeasurementV1>(p) {
-                m.see(s.stamp.seq)
-            }
-        }
-        Kind::Estimate => {
-            if let Some(s) = from_bytes::<EstimateV1>(p) {
-                e.see(s.stamp.seq)
-            }
-        }
-        Kind::Command => {
-            if let Some(s) = from_bytes::<CommandV1>(p) {
-                c.see(s.stamp.seq)
-            }
-        }
+    let read = read_all(std::io::BufReader::new(f), |fr: Frame| match fr.topic() {
+        Kind::Measurement => m.see(fr.seq()),
+        Kind::Estimate => e.see(fr.seq()),
+        _ => c.see(fr.seq()),
     })
-    .with_context(|| format!("cannot read {}", a.file.display()))?;
+    .with_context(|| format!("{}", a.file.display()))?;
     let r = Report {
         read,
         measurement: m,

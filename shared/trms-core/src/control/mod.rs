@@ -40,6 +40,7 @@ pub struct Command {
 
 /// Which law.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum LawKind {
     #[default]
@@ -60,14 +61,12 @@ impl LawKind {
 }
 
 impl std::str::FromStr for LawKind {
-    type Err = String;
+    type Err = crate::UnknownName;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         LawKind::ALL
             .into_iter()
             .find(|l| l.name() == s)
-            .ok_or_else(|| {
-                format!("unknown controller `{s}` (expected one of: smdo-smc, pid, smc)")
-            })
+            .ok_or_else(|| crate::UnknownName::new("controller", s, LawKind::ALL.map(|l| l.name())))
     }
 }
 

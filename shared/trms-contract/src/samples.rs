@@ -1,8 +1,13 @@
-//! Samples exchanged through shared memory. Each carries the tick's sequence number, the
+//! Samples exchanged between the processes. Each carries the tick's sequence number, the
 //! tick's scheduled time and its own publish time (both on the monotonic clock, ns), and a
 //! version in its iceoryx2 type name, so that services built from different versions refuse
 //! to connect instead of misreading each other's bytes.
+//!
+//! The samples are plain `#[repr(C)]` data without padding ([`bytemuck::Pod`]): the socket
+//! transports and the binary log see them as bytes through `bytemuck` only, and a field added
+//! with padding fails to compile.
 
+use crate::topic::{ServiceId, Topic};
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 use trms_core::control::Command;
@@ -25,6 +30,33 @@ pub struct Stamp {
     pub scheduled_ns: u64,
     /// When this sample was published, monotonic ns.
     pub published_ns: u64,
+}
+
+impl Stamp {
+    pub fn is_end_of_run(&self) -> bool {
+        self.seq == END_OF_RUN
+    }
+}
+
+/// What every sample type offers the transports, the stage loop and the log: its topic and
+/// its stamp, through one accessor (never through byte offsets).
+pub trait Sample:
+    Pod + ZeroCopySend + Default + std::fmt::Debug + PartialEq + Copy + Send + 'static
+{
+    const TOPIC: Topic;
+    fn stamp(&self) -> &Stamp;
+    fn stamp_mut(&mut self) -> &mut Stamp;
+
+    /// The end-of-run marker of this topic (all other fields zero).
+    fn end_of_run(scheduled_ns: u64, published_ns: u64) -> Self {
+        let mut s = Self::zeroed();
+        *s.stamp_mut() = Stamp {
+            seq: END_OF_RUN,
+            scheduled_ns,
+            published_ns,
+        };
+        s
+    }
 }
 
 fn a(x: Axes<f64>) -> [f64; 2] {
@@ -176,9 +208,8 @@ impl CommandV1 {
             acc: x(self.ref_acc),
         }
     }
-    /// A command is applicable only when it is finite and inside the duty range.
-    pub fn is_valid(&self) -> bool {
-        self.duty.iter().all(|d| d.is_finite() && d.abs() <= 1.0)
+    pub fn duty(&self) -> Axes<f64> {
+        x(self.duty)
     }
 }
 
@@ -189,7 +220,7 @@ impl CommandV1 {
 pub struct HealthV1 {
     /// `seq` counts this service's reports.
     pub stamp: Stamp,
-    /// 1 plant, 2 observer, 3 controller, 4 logger.
+    /// [`ServiceId::code`] of the reporting service (read it with [`HealthV1::service`]).
     pub service: u32,
     pub pid: u32,
     /// Samples (ticks) processed so far.
@@ -202,25 +233,66 @@ pub struct HealthV1 {
     pub missing: u64,
 }
 
-/// Compile-time guarantees that the samples stay plain fixed-size data.
+impl HealthV1 {
+    /// The reporting service; `None` for a code this version does not know.
+    pub fn service(&self) -> Option<ServiceId> {
+        ServiceId::from_code(self.service)
+    }
+}
+
+macro_rules! sample {
+    ($t:ty, $topic:expr) => {
+        impl Sample for $t {
+            const TOPIC: Topic = $topic;
+            #[inline]
+            fn stamp(&self) -> &Stamp {
+                &self.stamp
+            }
+            #[inline]
+            fn stamp_mut(&mut self) -> &mut Stamp {
+                &mut self.stamp
+            }
+        }
+    };
+}
+sample!(MeasurementV1, Topic::Measurement);
+sample!(EstimateV1, Topic::Estimate);
+sample!(CommandV1, Topic::Command);
+sample!(HealthV1, Topic::Health);
+
+/// Compile-time guarantees that the samples stay small, fixed-size data (a few cache lines;
+/// the loop copies them by value).
 const _: () = {
-    assert!(std::mem::size_of::<MeasurementV1>() < 512);
-    assert!(std::mem::size_of::<EstimateV1>() < 512);
-    assert!(std::mem::size_of::<CommandV1>() < 512);
+    assert!(std::mem::size_of::<Stamp>() == 24);
+    assert!(std::mem::size_of::<MeasurementV1>() == 24 + 12 * 8 + 8);
+    assert!(std::mem::size_of::<EstimateV1>() == 24 + 12 * 8 + 16);
+    assert!(std::mem::size_of::<CommandV1>() == 24 + 14 * 8 + 8);
+    assert!(std::mem::size_of::<HealthV1>() == 24 + 8 + 4 * 8);
 };
 
-impl crate::stage::Stamped for MeasurementV1 {
-    fn stamp(&self) -> Stamp {
-        self.stamp
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_end_marker_carries_only_its_stamp() {
+        let e = CommandV1::end_of_run(5, 7);
+        assert!(e.stamp().is_end_of_run());
+        assert_eq!((e.stamp.scheduled_ns, e.stamp.published_ns), (5, 7));
+        assert_eq!(e.duty, [0.0; 2]);
     }
-}
-impl crate::stage::Stamped for EstimateV1 {
-    fn stamp(&self) -> Stamp {
-        self.stamp
-    }
-}
-impl crate::stage::Stamped for CommandV1 {
-    fn stamp(&self) -> Stamp {
-        self.stamp
+
+    #[test]
+    fn health_names_its_service() {
+        let h = HealthV1 {
+            service: ServiceId::Controller.code(),
+            ..Default::default()
+        };
+        assert_eq!(h.service(), Some(ServiceId::Controller));
+        let h = HealthV1 {
+            service: 99,
+            ..Default::default()
+        };
+        assert_eq!(h.service(), None);
     }
 }

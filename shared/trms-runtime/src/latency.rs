@@ -1,32 +1,11 @@
-//! Time against the schedule (never against the previous sample, which hides coordinated
-//! omission), and the latency histograms every service keeps.
+//! The latency recorder every stage keeps: a pre-allocated HdrHistogram (1 ns .. 10 s, 3
+//! significant digits) that counts values outside its range instead of clamping them, with
+//! a deadline-miss counter. Recording allocates nothing.
 
 use hdrhistogram::Histogram;
-use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
-use serde::Serialize;
+use thiserror::Error;
+use trms_contract::summary::LatencySummary;
 
-/// Monotonic clock, ns.
-#[inline]
-pub fn now_ns() -> u64 {
-    let t = clock_gettime(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC");
-    t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64
-}
-
-/// Sleeps until the absolute monotonic time `t_ns` (no drift from relative sleeps).
-#[inline]
-pub fn sleep_until(t_ns: u64) {
-    let ts =
-        nix::sys::time::TimeSpec::new((t_ns / 1_000_000_000) as i64, (t_ns % 1_000_000_000) as i64);
-    // Restart after a signal: the deadline is absolute, so no time is lost.
-    while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
-        ClockId::CLOCK_MONOTONIC,
-        ClockNanosleepFlags::TIMER_ABSTIME,
-        &ts,
-    ) {}
-}
-
-/// A pre-allocated latency histogram (1 ns .. 10 s, 3 significant digits) that counts values
-/// outside its range instead of clamping them.
 pub struct Latency {
     pub h: Histogram<u64>,
     pub out_of_range: u64,
@@ -34,15 +13,24 @@ pub struct Latency {
     pub deadline_misses: u64,
 }
 
+#[derive(Debug, Error)]
+pub enum HistogramError {
+    #[error("histogram: {0}")]
+    Decode(String),
+}
+
 impl Latency {
     pub fn new(deadline_ns: u64) -> Self {
         Self {
+            // Constant, valid bounds: creation cannot fail.
             h: Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("histogram bounds"),
             out_of_range: 0,
             deadline_ns,
             deadline_misses: 0,
         }
     }
+
+    /// One value, ns.
     #[inline]
     pub fn record(&mut self, ns: u64) {
         if ns > self.deadline_ns {
@@ -52,6 +40,13 @@ impl Latency {
             self.out_of_range += 1;
         }
     }
+
+    /// The time since `start_ns`, ns, against the monotonic clock.
+    #[inline]
+    pub fn record_since(&mut self, start_ns: u64) {
+        self.record(crate::clock::now_ns().saturating_sub(start_ns));
+    }
+
     pub fn summary(&self) -> LatencySummary {
         let q = |p: f64| self.h.value_at_quantile(p) as f64 / 1e3;
         LatencySummary {
@@ -67,24 +62,7 @@ impl Latency {
             deadline_misses: self.deadline_misses,
         }
     }
-}
 
-/// Percentiles in microseconds.
-#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize, Default)]
-pub struct LatencySummary {
-    pub count: u64,
-    pub p50: f64,
-    pub p90: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub p9999: f64,
-    pub max: f64,
-    pub out_of_range: u64,
-    pub deadline_us: f64,
-    pub deadline_misses: u64,
-}
-
-impl Latency {
     /// Writes the percentile distribution in HdrHistogram's `.hgrm` text format (values in
     /// microseconds), which the usual HdrHistogram plotters read.
     pub fn write_hgrm(&self, path: &std::path::Path) -> std::io::Result<()> {
@@ -129,11 +107,8 @@ impl Latency {
         )?;
         f.flush()
     }
-}
 
-impl Latency {
-    /// The histogram in HdrHistogram's V2 binary format (what other HdrHistogram tools read),
-    /// so that a process can hand its whole distribution to another one, not just percentiles.
+    /// The histogram in HdrHistogram's V2 binary format (what other HdrHistogram tools read).
     pub fn to_v2_bytes(&self) -> Vec<u8> {
         use hdrhistogram::serialization::{Serializer, V2Serializer};
         let mut out = Vec::new();
@@ -141,17 +116,18 @@ impl Latency {
         let _ = V2Serializer::new().serialize(&self.h, &mut out);
         out
     }
+
     /// The inverse of [`Latency::to_v2_bytes`], with the counters the histogram does not hold.
     pub fn from_v2_bytes(
         bytes: &[u8],
         deadline_ns: u64,
         deadline_misses: u64,
         out_of_range: u64,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, HistogramError> {
         use hdrhistogram::serialization::Deserializer;
         let h: Histogram<u64> = Deserializer::new()
             .deserialize(&mut std::io::Cursor::new(bytes))
-            .map_err(|e| format!("histogram: {e:?}"))?;
+            .map_err(|e| HistogramError::Decode(format!("{e:?}")))?;
         Ok(Self {
             h,
             out_of_range,
@@ -159,6 +135,7 @@ impl Latency {
             deadline_misses,
         })
     }
+
     /// Adds another histogram of the same quantity (e.g. the same hop in two processes).
     pub fn merge(&mut self, other: &Latency) {
         let _ = self.h.add(&other.h);
@@ -168,7 +145,7 @@ impl Latency {
 }
 
 #[cfg(test)]
-mod v2_tests {
+mod tests {
     use super::Latency;
 
     #[test]
@@ -184,5 +161,14 @@ mod v2_tests {
         assert_eq!(back.summary().max, l.summary().max);
         assert_eq!(back.deadline_misses, 2);
         assert!(Latency::from_v2_bytes(&b[..b.len() / 2], 1000, 0, 0).is_err());
+    }
+
+    #[test]
+    fn values_beyond_the_range_are_counted_not_clamped() {
+        let mut l = Latency::new(5);
+        l.record(20_000_000_000);
+        l.record(3);
+        let s = l.summary();
+        assert_eq!((s.count, s.out_of_range, s.deadline_misses), (1, 1, 1));
     }
 }

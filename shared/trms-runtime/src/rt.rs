@@ -7,12 +7,7 @@ use thread_priority::{
     ThreadSchedulePolicy,
 };
 
-/// What was granted, for the run summary.
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
-pub struct RtReport {
-    pub fifo_priority: Option<u8>,
-    pub warnings: Vec<String>,
-}
+pub use trms_contract::summary::RtReport;
 
 pub fn setup(priority: u8, cpu: i32) -> RtReport {
     let mut r = RtReport::default();
@@ -28,9 +23,13 @@ pub fn setup(priority: u8, cpu: i32) -> RtReport {
     }
     if priority > 0 {
         let prio = ThreadPriority::Crossplatform(priority.min(99).try_into().unwrap_or_default());
-        match set_thread_priority_and_policy(thread_native_id(), prio, ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo)) {
+        let fifo = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+        match set_thread_priority_and_policy(thread_native_id(), prio, fifo) {
             Ok(()) => r.fifo_priority = Some(priority),
-            Err(e) => r.warnings.push(format!("SCHED_FIFO {priority} not permitted ({e:?}); running SCHED_OTHER (grant CAP_SYS_NICE or LimitRTPRIO)")),
+            Err(e) => r.warnings.push(format!(
+                "SCHED_FIFO {priority} not permitted ({e:?}); running SCHED_OTHER \
+                 (grant CAP_SYS_NICE or LimitRTPRIO)"
+            )),
         }
         // SAFETY: mlockall has no memory-safety preconditions.
         if unsafe { nix::libc::mlockall(nix::libc::MCL_CURRENT | nix::libc::MCL_FUTURE) } != 0 {

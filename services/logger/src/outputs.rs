@@ -1,0 +1,224 @@
+//! The logger's files. Every output tolerates a full or failing disk: a file that cannot be
+//! created or written is reported once and its rows are counted, never retried on the loop's
+//! time. The disk budget (`[stack] log_quota_mb`) is shared by all of them: a write that does
+//! not fit fails with `StorageFull`, exactly as on a full disk.
+
+use std::cell::Cell;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::time::Duration;
+use trms_contract::binlog;
+use trms_contract::samples::{HealthV1, Sample};
+use trms_core::sim::{TickRecord, TrajectoryRow};
+
+use trms_contract::run::segment_file as segment;
+
+/// The first segment number with no files yet in `dir`.
+pub fn next_segment(dir: &Path) -> u32 {
+    (0..)
+        .find(|n: &u32| {
+            !dir.join(segment("logger.json", *n)).exists()
+                && !dir.join(segment("trajectory.csv", *n)).exists()
+        })
+        .unwrap_or(0)
+}
+
+struct Quota<W> {
+    inner: W,
+    left: Rc<Cell<u64>>,
+}
+
+impl<W: Write> Write for Quota<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if buf.len() as u64 > self.left.get() {
+            return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+        }
+        let n = self.inner.write(buf)?;
+        self.left.set(self.left.get() - n as u64);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Opens an output file; on failure warns once and hands back a sink, so the logger keeps
+/// draining and counting instead of dying.
+fn open_out(path: &Path, quota: &Rc<Cell<u64>>) -> (Box<dyn Write>, bool) {
+    match std::fs::File::create(path) {
+        Ok(f) => (
+            Box::new(Quota {
+                inner: f,
+                left: quota.clone(),
+            }),
+            true,
+        ),
+        Err(e) => {
+            eprintln!(
+                "warning: cannot create {}: {e}; its rows are counted, not written",
+                path.display()
+            );
+            (Box::new(std::io::sink()), false)
+        }
+    }
+}
+
+/// Trajectory rows, raw samples, health reports and the chain-latency interval log of one
+/// logger segment.
+pub struct Outputs {
+    traj: csv::Writer<Box<dyn Write>>,
+    traj_path: PathBuf,
+    traj_failed: bool,
+    pub rows_unwritten: u64,
+    bin: std::io::BufWriter<Box<dyn Write>>,
+    bin_path: PathBuf,
+    pub binlog_unwritten: u64,
+    health: csv::Writer<Box<dyn Write>>,
+    pub health_reports: u64,
+    ilog: Option<IntervalLog>,
+}
+
+/// One histogram per second of ticks of the chain latency (command k published minus tick
+/// k's schedule), in HdrHistogram's interval-log format.
+struct IntervalLog {
+    writer: hdrhistogram::serialization::interval_log::IntervalLogWriter<
+        'static,
+        'static,
+        Box<dyn Write>,
+        hdrhistogram::serialization::V2Serializer,
+    >,
+    h: hdrhistogram::Histogram<u64>,
+    ticks_per_interval: u64,
+}
+
+impl Outputs {
+    pub fn open(dir: &Path, seg: u32, quota_mb: f64, rate_hz: f64) -> Self {
+        let quota = Rc::new(Cell::new(if quota_mb > 0.0 {
+            (quota_mb * 1e6) as u64
+        } else {
+            u64::MAX
+        }));
+        let traj_path = dir.join(segment("trajectory.csv", seg));
+        let (traj_file, traj_ok) = open_out(&traj_path, &quota);
+        let bin_path = dir.join(segment("samples.bin", seg));
+        let (bin_file, bin_ok) = open_out(&bin_path, &quota);
+        let mut bin = std::io::BufWriter::with_capacity(1 << 16, bin_file);
+        let bin_ok = bin_ok && binlog::write_header(&mut bin).is_ok();
+        let mut health =
+            csv::Writer::from_writer(open_out(&dir.join(segment("health.csv", seg)), &quota).0);
+        let _ = health.write_record([
+            "published_ns",
+            "service",
+            "pid",
+            "report",
+            "processed",
+            "last_seq",
+            "deadline_misses",
+            "missing",
+        ]);
+        let ilog_path = dir.join(segment("chain-intervals.hlog", seg));
+        let ilog = IntervalLog::open(open_out(&ilog_path, &quota).0, rate_hz)
+            .map_err(|e| eprintln!("warning: cannot write {}: {e}", ilog_path.display()))
+            .ok();
+        Self {
+            traj: csv::Writer::from_writer(traj_file),
+            traj_path,
+            traj_failed: !traj_ok,
+            rows_unwritten: 0,
+            bin,
+            bin_path,
+            binlog_unwritten: u64::from(!bin_ok),
+            health,
+            health_reports: 0,
+            ilog,
+        }
+    }
+
+    /// One raw sample into samples.bin.
+    pub fn sample<T: Sample>(&mut self, s: &T) {
+        if self.binlog_unwritten > 0 {
+            self.binlog_unwritten += 1;
+        } else if binlog::write_sample(&mut self.bin, s).is_err() {
+            eprintln!(
+                "warning: cannot write {}; raw samples are no longer logged",
+                self.bin_path.display()
+            );
+            self.binlog_unwritten += 1;
+        }
+    }
+
+    /// One assembled tick into trajectory.csv and the interval log.
+    pub fn row(&mut self, rec: &TickRecord, chain_ns: u64) {
+        if let Some(l) = &mut self.ilog {
+            l.record(rec.k, chain_ns);
+        }
+        if !self.traj_failed && self.traj.serialize(TrajectoryRow::from(rec)).is_err() {
+            eprintln!(
+                "warning: cannot write {}; further rows are counted, not written",
+                self.traj_path.display()
+            );
+            self.traj_failed = true;
+        }
+        self.rows_unwritten += u64::from(self.traj_failed);
+    }
+
+    pub fn health(&mut self, h: &HealthV1) {
+        self.health_reports += 1;
+        let name = h.service().map_or("?", |s| s.name());
+        let _ = self.health.write_record([
+            h.stamp.published_ns.to_string(),
+            name.to_string(),
+            h.pid.to_string(),
+            h.stamp.seq.to_string(),
+            h.processed.to_string(),
+            h.last_seq.to_string(),
+            h.deadline_misses.to_string(),
+            h.missing.to_string(),
+        ]);
+    }
+
+    pub fn flush(&mut self) {
+        let _ = self.traj.flush();
+        let _ = self.bin.flush();
+        let _ = self.health.flush();
+    }
+}
+
+impl IntervalLog {
+    fn open(out: Box<dyn Write>, rate_hz: f64) -> Result<Self, String> {
+        // The writer borrows its output and serializer for its lifetime: both live as long as
+        // the logger (leaked once per segment, a few hundred bytes).
+        let out: &'static mut Box<dyn Write> = Box::leak(Box::new(out));
+        let ser: &'static mut hdrhistogram::serialization::V2Serializer =
+            Box::leak(Box::new(hdrhistogram::serialization::V2Serializer::new()));
+        let base = std::time::SystemTime::now();
+        let writer = hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder::new()
+            .add_comment("trms-logger: chain latency (command published - tick scheduled), ns")
+            .with_base_time(base)
+            .with_start_time(base)
+            .begin_log_with(out, ser)
+            .map_err(|e| format!("{e:?}"))?;
+        Ok(Self {
+            writer,
+            h: hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                .map_err(|e| format!("{e:?}"))?,
+            ticks_per_interval: rate_hz.round().max(1.0) as u64,
+        })
+    }
+
+    fn record(&mut self, k: u64, ns: u64) {
+        let _ = self.h.record(ns.max(1));
+        if (k + 1).is_multiple_of(self.ticks_per_interval) {
+            let per = self.ticks_per_interval;
+            let start = Duration::from_secs((k + 1 - per) / per);
+            let _ = self.writer.write_histogram(
+                &self.h,
+                start,
+                Duration::from_secs(1),
+                hdrhistogram::serialization::interval_log::Tag::new("chain"),
+            );
+            self.h.reset();
+        }
+    }
+}

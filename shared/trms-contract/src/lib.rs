@@ -1,0 +1,22 @@
+//! The contract of the TRMS stack: everything that crosses a process boundary, defined once.
+//!
+//! - [`samples`]: the fixed-size `#[repr(C)]` samples, versioned in their type names, and the
+//!   [`Sample`](samples::Sample) trait every transport and the log see them through;
+//! - [`topic`]: the topics of a stack and the services that make it up;
+//! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`);
+//! - [`summary`]: one typed summary per service, as written into the run directory;
+//! - [`run`]: the typed summary of a whole run (`trms run`);
+//! - [`binlog`]: the binary sample log (`samples.bin`).
+//!
+//! Data flows one way: `trms-core` <- contract <- runtime <- services and benchmarks.
+
+pub mod binlog;
+pub mod run;
+pub mod samples;
+pub mod stack;
+pub mod summary;
+pub mod topic;
+
+pub use samples::{CommandV1, EstimateV1, HealthV1, MeasurementV1, Sample, Stamp, END_OF_RUN};
+pub use stack::{Mode, StackConfig, Transport, Wait};
+pub use topic::{ServiceId, Topic};

@@ -1,0 +1,313 @@
+//! iceoryx2: one publish-subscribe service per topic whose user header is the sample itself
+//! (typed, so its versioned type name must match for two processes to connect) and whose
+//! payload is the padding slice; the message is built in the loaned shared-memory slot and
+//! read in place. Each service is paired with an event service of the same name (a
+//! Subscriber cannot be attached to a WaitSet in iceoryx2 0.10): publish, then notify.
+//!
+//! A notification is a datagram on the listener's socket, i.e. a system call and a wake-up
+//! on the receiver's core. iceoryx2 sends none while an earlier one is still unconsumed, so
+//! a receiver that found its sample by polling leaves the notification pending: the next
+//! notifications then cost the publisher an atomic compare-exchange, and only a receiver
+//! that goes to block consumes it (one spurious return) and gets woken for real again.
+
+use super::{fill_byte, padding, Msg, Publish, Subscribe, TransportError, Wake, LOOP_BUFFER};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use std::time::Duration;
+use trms_contract::samples::{CommandV1, MeasurementV1, Sample};
+use trms_contract::stack::StackConfig;
+use trms_contract::summary::SendStats;
+use trms_contract::topic::Topic;
+
+type S = ipc::Service;
+
+fn e(what: &str, name: &str, x: impl std::fmt::Debug) -> TransportError {
+    TransportError::Setup(format!("iceoryx2 {what} `{name}`: {x:?}"))
+}
+
+/// The QoS of a stack's services, the same in every process (they read the same config).
+struct Qos {
+    subscriber_max_buffer: usize,
+    max_subscribers: usize,
+}
+
+/// Processes outside the configured graph that may subscribe at once (monitors, a bridge,
+/// a rogue publisher following the measurements, replay tools).
+const TOOL_SLOTS: usize = 6;
+
+impl Qos {
+    fn of<T: Sample>(cfg: &StackConfig) -> Self {
+        let msg = super::message_len::<T>(cfg);
+        Self {
+            // The logger polls every 10 ms and may fall a second behind at 1 kHz before it
+            // loses samples; with large benchmark payloads the shared memory this reserves
+            // (subscribers x buffer x message) is bounded to about 1 MiB per subscriber.
+            subscriber_max_buffer: ((1 << 20) / msg).clamp(LOOP_BUFFER, 1024),
+            max_subscribers: 2 + 1 + cfg.stack.extra_subscribers + TOOL_SLOTS,
+        }
+    }
+}
+
+pub struct Ice {
+    node: Node<S>,
+}
+
+/// A topic's publish-subscribe service and its paired event service.
+struct Services<T: Sample> {
+    ps: PubSubFactory<S, [u8], T>,
+    ev: EventFactory<S>,
+    name: String,
+}
+
+impl Ice {
+    pub fn new(cfg: &StackConfig, name: &str) -> Result<Self, TransportError> {
+        let ice = cfg
+            .iceoryx()
+            .map_err(|x| TransportError::Setup(x.to_string()))?;
+        Ok(Self {
+            node: node(&ice, name)?,
+        })
+    }
+
+    fn services<T: Sample>(&self, cfg: &StackConfig) -> Result<Services<T>, TransportError> {
+        let topic = T::TOPIC;
+        let name = format!("{}/{}", cfg.stack.instance, topic.name());
+        let sname: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|x| e("service name", &name, x))?;
+        let q = Qos::of::<T>(cfg);
+        let ps = self
+            .node
+            .service_builder(&sname)
+            .publish_subscribe::<[u8]>()
+            .user_header::<T>()
+            .subscriber_max_buffer_size(q.subscriber_max_buffer)
+            // Health reports are kept (8 per publisher) for subscribers that join late, such
+            // as a restarted logger; the loop's topics keep none (a late sample is stale).
+            .history_size(if topic == Topic::Health { 8 } else { 0 })
+            .enable_safe_overflow(true)
+            .max_publishers(4)
+            .max_subscribers(q.max_subscribers)
+            .max_nodes(q.max_subscribers + 8)
+            .open_or_create()
+            .map_err(|x| e("publish-subscribe service", &name, x))?;
+        let ev = self
+            .node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(8)
+            .max_nodes(q.max_subscribers + 8)
+            .open_or_create()
+            .map_err(|x| e("event service", &name, x))?;
+        Ok(Services { ps, ev, name })
+    }
+
+    pub fn publisher<T: Sample>(
+        &self,
+        cfg: &StackConfig,
+    ) -> Result<Box<dyn Publish<T>>, TransportError> {
+        let Services { ps, ev, name } = self.services::<T>(cfg)?;
+        let pad = padding(cfg.stack.payload_bytes, std::mem::size_of::<T>());
+        let p = ps
+            .publisher_builder()
+            .initial_max_slice_len(pad)
+            .create()
+            .map_err(|x| e("publisher", &name, x))?;
+        let n = ev
+            .notifier_builder()
+            .create()
+            .map_err(|x| e("notifier", &name, x))?;
+        Ok(Box::new(IcePub {
+            p,
+            n,
+            pad,
+            stats: SendStats::default(),
+        }))
+    }
+
+    pub fn subscriber<T: Sample>(
+        &self,
+        cfg: &StackConfig,
+        wake: Wake,
+        buffer: usize,
+    ) -> Result<Box<dyn Subscribe<T>>, TransportError> {
+        let Services { ps, ev, name } = self.services::<T>(cfg)?;
+        let q = Qos::of::<T>(cfg);
+        let s = ps
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, q.subscriber_max_buffer))
+            .create()
+            .map_err(|x| e("subscriber", &name, x))?;
+        // Only a subscriber that blocks has a listener: every notify reaches every listener.
+        let l = match wake {
+            Wake::Woken => Some(
+                ev.listener_builder()
+                    .create()
+                    .map_err(|x| e("listener", &name, x))?,
+            ),
+            Wake::Polled => None,
+        };
+        Ok(Box::new(IceSub {
+            s,
+            l,
+            pad: padding(cfg.stack.payload_bytes, std::mem::size_of::<T>()),
+        }))
+    }
+
+    pub fn wired(&self, cfg: &StackConfig) -> bool {
+        let want = 1 + usize::from(cfg.stack.logger) + cfg.stack.extra_subscribers;
+        let m = self.services::<MeasurementV1>(cfg);
+        let c = self.services::<CommandV1>(cfg);
+        match (m, c) {
+            (Ok(m), Ok(c)) => {
+                m.ps.dynamic_config().number_of_subscribers() >= want
+                    && c.ps.dynamic_config().number_of_publishers() >= 1
+            }
+            _ => false,
+        }
+    }
+}
+
+struct IcePub<T: Sample> {
+    p: Publisher<S, [u8], T>,
+    n: Notifier<S>,
+    pad: usize,
+    stats: SendStats,
+}
+
+impl<T: Sample> Publish<T> for IcePub<T> {
+    #[inline]
+    fn publish(&mut self, sample: &T) {
+        match self.p.loan_slice_uninit(self.pad) {
+            Ok(mut m) => {
+                *m.user_header_mut() = *sample;
+                let fill = fill_byte(sample.stamp().seq);
+                for b in m.payload_mut() {
+                    b.write(fill);
+                }
+                // SAFETY: every byte of the payload slice was written just above.
+                let m = unsafe { m.assume_init() };
+                if m.send().is_ok() {
+                    self.stats.sent += 1;
+                } else {
+                    self.stats.failed += 1;
+                }
+            }
+            Err(_) => self.stats.failed += 1,
+        }
+        // A missed event deadline (if one is configured) still delivers: never fatal.
+        let _ = self.n.notify();
+    }
+    fn stats(&self) -> SendStats {
+        self.stats
+    }
+}
+
+struct IceSub<T: Sample> {
+    s: Subscriber<S, [u8], T>,
+    l: Option<Listener<S>>,
+    pad: usize,
+}
+
+impl<T: Sample> Subscribe<T> for IceSub<T> {
+    #[inline]
+    fn try_receive(&mut self) -> Result<Option<Msg<T>>, TransportError> {
+        match self.s.receive() {
+            Ok(Some(sample)) => {
+                let h = *sample.user_header();
+                let p = sample.payload();
+                let whole = p.len() == self.pad && p.last() == Some(&fill_byte(h.stamp().seq));
+                Ok(Some(if whole { Msg::Whole(h) } else { Msg::Corrupt }))
+            }
+            Ok(None) => Ok(None),
+            Err(x) => Err(TransportError::Setup(format!("iceoryx2 receive: {x:?}"))),
+        }
+    }
+
+    fn receive_blocking(&mut self, timeout: Duration) -> Result<Option<Msg<T>>, TransportError> {
+        if let Some(m) = self.try_receive()? {
+            return Ok(Some(m));
+        }
+        match &self.l {
+            // Consumes the pending notification (possibly an old one: then this returns at
+            // once and the caller waits again).
+            Some(l) => {
+                let _ = l.timed_wait(|_| {}, timeout);
+            }
+            None => std::thread::sleep(timeout),
+        }
+        self.try_receive()
+    }
+}
+
+/// Creates this process's node with the stack's iceoryx2 configuration (its own prefix and
+/// root path: never the global singleton).
+pub fn node(cfg: &iceoryx2::config::Config, name: &str) -> Result<Node<S>, TransportError> {
+    let nname: NodeName = name.try_into().map_err(|x| e("node name", name, x))?;
+    NodeBuilder::new()
+        .name(&nname)
+        .config(cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<S>()
+        .map_err(|x| e("node", name, x))
+}
+
+/// Removes what dead nodes of this configuration left behind (shared memory, node and service
+/// files), waiting up to `timeout` for their locks. Returns how many nodes were cleaned.
+pub fn cleanup_dead_nodes(cfg: &iceoryx2::config::Config, timeout: Duration) -> usize {
+    match node(cfg, "cleanup") {
+        Ok(n) => n.blocking_cleanup_dead_nodes(timeout).cleanups as usize,
+        Err(_) => 0,
+    }
+}
+
+/// After every process of a run has exited: removes whatever still carries the run's unique
+/// prefix (iceoryx2 keeps a per-prefix management segment in /dev/shm), so a run leaves
+/// nothing behind. Returns how many entries were removed.
+pub fn remove_leftovers(cfg: &iceoryx2::config::Config) -> usize {
+    let prefix = cfg.global.prefix.to_string();
+    if prefix.is_empty() {
+        return 0;
+    }
+    let mut removed = 0;
+    let root = std::path::PathBuf::from(cfg.global.root_path().to_string());
+    let mut remove_prefixed = |dir: &std::path::Path| -> bool {
+        let mut ours = false;
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for f in rd.flatten() {
+                if f.file_name().to_string_lossy().starts_with(&prefix) {
+                    ours = true;
+                    if std::fs::remove_file(f.path()).is_ok() {
+                        removed += 1;
+                    }
+                }
+            }
+        }
+        ours
+    };
+    for dir in [
+        std::path::PathBuf::from("/dev/shm"),
+        root.clone(),
+        root.join("services"),
+        root.join("nodes"),
+    ] {
+        remove_prefixed(&dir);
+    }
+    // A node killed before it could clean up leaves a directory named by its id (not by the
+    // prefix) holding prefixed files: remove those, and the directory once it is empty.
+    if let Ok(rd) = std::fs::read_dir(root.join("nodes")) {
+        for d in rd.flatten().filter(|d| d.path().is_dir()) {
+            if remove_prefixed(&d.path()) {
+                let _ = std::fs::remove_dir(d.path());
+            }
+        }
+    }
+    removed
+}

@@ -1,0 +1,433 @@
+//! Unix domain and UDP datagram sockets, made as fast as they honestly go: one connected
+//! socket per receiver (no address lookup per send), the message built once in a
+//! pre-allocated send buffer and handed to the kernel once per receiver (the one copy a socket
+//! needs), non-blocking sends (a full receiver queue drops that delivery, it never stalls the
+//! loop), receives into a pre-allocated buffer. A message larger than one datagram may carry
+//! (UDP: 65,507 bytes) goes as several, each with an 8-byte chunk header gathered by
+//! `sendmsg` (no extra copy).
+//!
+//! The receivers of each topic are known from the configuration: each binds
+//! `<socket_dir>/<topic>.<receiver>.sock` (UDS) or writes its port into `....port` (UDP).
+//! A publisher connects to each lazily and again after a failed send (a receiver that
+//! restarted rebinds its address), at most every [`RECONNECT`].
+
+use super::TransportError;
+use super::{fill_byte, io_err, padding, receivers, Endpoint, Msg, Publish, Subscribe};
+use crate::clock::now_ns;
+use nix::sys::socket::{recvmsg, sendmsg, setsockopt, sockopt, MsgFlags};
+use std::io::{IoSlice, IoSliceMut};
+use std::net::UdpSocket;
+use std::os::fd::{AsFd, AsRawFd, BorrowedFd};
+use std::os::unix::fs::DirBuilderExt;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use trms_contract::samples::{CommandV1, MeasurementV1, Sample};
+use trms_contract::stack::{StackConfig, Transport};
+use trms_contract::summary::SendStats;
+use trms_contract::topic::{ServiceId, Topic};
+
+/// Payload bytes per datagram: UDP's limit is 65,507 with the chunk header; a Unix datagram
+/// is bounded by the send buffer (these stay under the default 208 KiB).
+const UDP_CHUNK: usize = 65_000;
+const UDS_CHUNK: usize = 131_072;
+/// How often a publisher retries a receiver it cannot reach.
+pub const RECONNECT: Duration = Duration::from_millis(10);
+
+fn chunk_size(kind: Transport) -> usize {
+    match kind {
+        Transport::Udp => UDP_CHUNK,
+        _ => UDS_CHUNK,
+    }
+}
+
+enum Sock {
+    Unix(UnixDatagram),
+    Udp(UdpSocket),
+}
+
+impl Sock {
+    fn fd(&self) -> BorrowedFd<'_> {
+        match self {
+            Sock::Unix(s) => s.as_fd(),
+            Sock::Udp(s) => s.as_fd(),
+        }
+    }
+    fn set_read_timeout(&self, t: Option<Duration>) -> std::io::Result<()> {
+        match self {
+            Sock::Unix(s) => s.set_read_timeout(t),
+            Sock::Udp(s) => s.set_read_timeout(t),
+        }
+    }
+}
+
+/// A stack's meeting place.
+pub struct Dir {
+    path: PathBuf,
+    kind: Transport,
+}
+
+fn address(dir: &Path, topic: Topic, who: &Endpoint, kind: Transport) -> PathBuf {
+    let ext = if kind == Transport::Udp {
+        "port"
+    } else {
+        "sock"
+    };
+    dir.join(format!("{}.{}.{ext}", topic.name(), who.name()))
+}
+
+impl Dir {
+    pub fn new(cfg: &StackConfig) -> Result<Self, TransportError> {
+        let path = cfg.stack.socket_dir();
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(&path)
+            .map_err(io_err(format!("create {}", path.display())))?;
+        Ok(Self {
+            path,
+            kind: cfg.stack.transport,
+        })
+    }
+
+    pub fn publisher<T: Sample>(
+        &self,
+        cfg: &StackConfig,
+    ) -> Result<Box<dyn Publish<T>>, TransportError> {
+        let len = super::message_len::<T>(cfg);
+        let peers = receivers(cfg, T::TOPIC)
+            .iter()
+            .map(|r| Peer {
+                addr: address(&self.path, T::TOPIC, r, self.kind),
+                sock: None,
+                retry_at_ns: 0,
+            })
+            .collect();
+        Ok(Box::new(SockPub {
+            kind: self.kind,
+            peers,
+            buf: vec![0u8; len],
+            chunks: len.div_ceil(chunk_size(self.kind)),
+            msg_id: 0,
+            stats: SendStats::default(),
+        }))
+    }
+
+    pub fn subscriber<T: Sample>(
+        &self,
+        cfg: &StackConfig,
+        me: &Endpoint,
+    ) -> Result<Box<dyn Subscribe<T>>, TransportError> {
+        if !receivers(cfg, T::TOPIC).contains(me) {
+            return Err(TransportError::Setup(format!(
+                "{} is not a receiver of {} in this stack's configuration",
+                me.name(),
+                T::TOPIC.name()
+            )));
+        }
+        let len = super::message_len::<T>(cfg);
+        let path = address(&self.path, T::TOPIC, me, self.kind);
+        let s = match self.kind {
+            Transport::Udp => {
+                let s = UdpSocket::bind("127.0.0.1:0").map_err(io_err("bind udp"))?;
+                let port = s.local_addr().map_err(io_err("udp address"))?.port();
+                let tmp = path.with_extension("tmp");
+                std::fs::write(&tmp, format!("{port}\n"))
+                    .and_then(|_| std::fs::rename(&tmp, &path))
+                    .map_err(io_err(format!("write {}", path.display())))?;
+                Sock::Udp(s)
+            }
+            _ => {
+                let _ = std::fs::remove_file(&path);
+                let s = UnixDatagram::bind(&path)
+                    .map_err(io_err(format!("bind {}", path.display())))?;
+                Sock::Unix(s)
+            }
+        };
+        // Room for a burst of messages (a polling subscriber drains every few ms); the kernel
+        // caps this at rmem_max, and the senders count what was dropped.
+        let _ = setsockopt(&s.fd(), sockopt::RcvBuf, &(16 * len + 65_536).max(1 << 20));
+        let chunks = len.div_ceil(chunk_size(self.kind));
+        Ok(Box::new(SockSub {
+            s,
+            // One byte more than a message, so that an oversized datagram shows as too long.
+            buf: vec![0u8; len + usize::from(chunks == 1)],
+            len,
+            chunks,
+            chunk: chunk_size(self.kind),
+            pad: padding(cfg.stack.payload_bytes, std::mem::size_of::<T>()),
+            timeout: None,
+            path,
+            _t: std::marker::PhantomData,
+        }))
+    }
+
+    pub fn mark_ready(&self, me: &Endpoint) -> Result<(), TransportError> {
+        let p = self.path.join(format!("ready.{}", me.name()));
+        let tmp = self.path.join(format!(".ready.{}.tmp", me.name()));
+        std::fs::write(&tmp, b"1")
+            .and_then(|_| std::fs::rename(&tmp, &p))
+            .map_err(io_err(format!("write {}", p.display())))
+    }
+
+    /// The receivers of the measurements are bound and the command's publisher is up.
+    pub fn wired(&self, cfg: &StackConfig) -> bool {
+        let ready = |e: &Endpoint| self.path.join(format!("ready.{}", e.name())).exists();
+        receivers(cfg, MeasurementV1::TOPIC).iter().all(ready)
+            && receivers(cfg, CommandV1::TOPIC)
+                .iter()
+                .filter(|e| **e != Endpoint::Service(ServiceId::Plant))
+                .all(ready)
+            && ready(&Endpoint::Service(ServiceId::Controller))
+    }
+}
+
+/// Removes a socket directory and everything in it; returns how many entries it held.
+pub fn remove_dir(dir: &Path) -> usize {
+    let n = std::fs::read_dir(dir).map_or(0, |rd| rd.count());
+    let _ = std::fs::remove_dir_all(dir);
+    n
+}
+
+struct Peer {
+    addr: PathBuf,
+    sock: Option<Sock>,
+    retry_at_ns: u64,
+}
+
+impl Peer {
+    fn connect(&mut self, kind: Transport, len: usize) -> Option<&Sock> {
+        if self.sock.is_none() {
+            let now = now_ns();
+            if now < self.retry_at_ns {
+                return None;
+            }
+            self.retry_at_ns = now + RECONNECT.as_nanos() as u64;
+            self.sock = match kind {
+                Transport::Udp => connect_udp(&self.addr),
+                _ => connect_unix(&self.addr),
+            };
+            if let Some(s) = &self.sock {
+                // Room for a few whole messages in flight (the kernel caps this at wmem_max).
+                let _ = setsockopt(&s.fd(), sockopt::SndBuf, &(4 * len + 65_536).max(262_144));
+            }
+        }
+        self.sock.as_ref()
+    }
+}
+
+fn connect_unix(p: &Path) -> Option<Sock> {
+    let s = UnixDatagram::unbound().ok()?;
+    s.connect(p).ok()?;
+    s.set_nonblocking(true).ok()?;
+    Some(Sock::Unix(s))
+}
+
+fn connect_udp(p: &Path) -> Option<Sock> {
+    let port: u16 = std::fs::read_to_string(p).ok()?.trim().parse().ok()?;
+    let s = UdpSocket::bind("127.0.0.1:0").ok()?;
+    s.connect(("127.0.0.1", port)).ok()?;
+    s.set_nonblocking(true).ok()?;
+    Some(Sock::Udp(s))
+}
+
+struct SockPub {
+    kind: Transport,
+    peers: Vec<Peer>,
+    buf: Vec<u8>,
+    chunks: usize,
+    msg_id: u32,
+    stats: SendStats,
+}
+
+fn chunk_header(id: u32, index: u16, count: u16) -> [u8; 8] {
+    let mut h = [0u8; 8];
+    h[..4].copy_from_slice(&id.to_le_bytes());
+    h[4..6].copy_from_slice(&index.to_le_bytes());
+    h[6..].copy_from_slice(&count.to_le_bytes());
+    h
+}
+
+fn parse_header(h: &[u8; 8]) -> (u32, u16, u16) {
+    (
+        u32::from_le_bytes([h[0], h[1], h[2], h[3]]),
+        u16::from_le_bytes([h[4], h[5]]),
+        u16::from_le_bytes([h[6], h[7]]),
+    )
+}
+
+impl SockPub {
+    /// Sends the message in the buffer to one connected socket.
+    fn send_to(
+        buf: &[u8],
+        chunks: usize,
+        chunk: usize,
+        id: u32,
+        s: &Sock,
+    ) -> Result<(), nix::errno::Errno> {
+        let fd = s.fd().as_raw_fd();
+        if chunks == 1 {
+            return nix::sys::socket::send(fd, buf, MsgFlags::MSG_DONTWAIT).map(|_| ());
+        }
+        for i in 0..chunks {
+            let a = i * chunk;
+            let b = (a + chunk).min(buf.len());
+            let hdr = chunk_header(id, i as u16, chunks as u16);
+            let iov = [IoSlice::new(&hdr), IoSlice::new(&buf[a..b])];
+            sendmsg::<()>(fd, &iov, &[], MsgFlags::MSG_DONTWAIT, None)?;
+        }
+        Ok(())
+    }
+}
+
+impl<T: Sample> Publish<T> for SockPub {
+    #[inline]
+    fn publish(&mut self, sample: &T) {
+        let h = bytemuck::bytes_of(sample);
+        self.buf[..h.len()].copy_from_slice(h);
+        self.buf[h.len()..].fill(fill_byte(sample.stamp().seq));
+        self.msg_id = self.msg_id.wrapping_add(1);
+        let (len, kind) = (self.buf.len(), self.kind);
+        for p in &mut self.peers {
+            use nix::errno::Errno;
+            let r = match p.connect(kind, len) {
+                Some(s) => Self::send_to(&self.buf, self.chunks, chunk_size(kind), self.msg_id, s),
+                None => Err(Errno::ENOTCONN),
+            };
+            match r {
+                Ok(()) => self.stats.sent += 1,
+                Err(e) => {
+                    self.stats.failed += 1;
+                    // A queue that is merely full keeps its connection; a receiver that is
+                    // gone (refused, not connected) is reconnected on a later message.
+                    if matches!(
+                        e,
+                        Errno::ECONNREFUSED | Errno::ENOTCONN | Errno::ENOENT | Errno::EPIPE
+                    ) {
+                        p.sock = None;
+                    }
+                }
+            }
+        }
+    }
+    fn stats(&self) -> SendStats {
+        self.stats
+    }
+}
+
+struct SockSub<T> {
+    s: Sock,
+    buf: Vec<u8>,
+    len: usize,
+    chunks: usize,
+    chunk: usize,
+    pad: usize,
+    timeout: Option<Duration>,
+    /// The socket or port file to remove when done.
+    path: PathBuf,
+    _t: std::marker::PhantomData<T>,
+}
+
+impl<T> Drop for SockSub<T> {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+impl<T: Sample> SockSub<T> {
+    /// One receive call. Ok(None): nothing there (non-blocking) or timed out.
+    fn recv_once(&mut self, flags: MsgFlags) -> Result<Option<usize>, TransportError> {
+        let fd = self.s.fd().as_raw_fd();
+        if self.chunks == 1 {
+            return match nix::sys::socket::recv(fd, &mut self.buf, flags | MsgFlags::MSG_TRUNC) {
+                Ok(n) => Ok(Some(n)),
+                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => Ok(None),
+                Err(e) => Err(TransportError::Io {
+                    what: "recv".into(),
+                    source: e.into(),
+                }),
+            };
+        }
+        // Chunked: chunk 0 with `flags`, the rest (already queued on loopback, or moments
+        // away) waited for with a short bound. A chunk out of place ends the message as
+        // incomplete (counted corrupt); the queue resyncs on the next chunk 0.
+        let mut id0 = None;
+        let mut got = 0usize;
+        let mut i = 0usize;
+        while i < self.chunks {
+            let a = i * self.chunk;
+            let b = (a + self.chunk).min(self.len);
+            let mut hdr = [0u8; 8];
+            let f = if i == 0 { flags } else { MsgFlags::empty() };
+            if i == 1 {
+                let _ = self.s.set_read_timeout(Some(Duration::from_millis(5)));
+            }
+            let r = {
+                let mut iov = [
+                    IoSliceMut::new(&mut hdr),
+                    IoSliceMut::new(&mut self.buf[a..b]),
+                ];
+                recvmsg::<()>(fd, &mut iov, None, f).map(|m| m.bytes)
+            };
+            let n = match r {
+                Ok(n) => n,
+                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) if i == 0 => {
+                    return Ok(None)
+                }
+                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => break,
+                Err(e) => {
+                    return Err(TransportError::Io {
+                        what: "recvmsg".into(),
+                        source: e.into(),
+                    })
+                }
+            };
+            let (id, idx, count) = parse_header(&hdr);
+            if count as usize != self.chunks || idx as usize != i || id0.is_some_and(|x| x != id) {
+                break;
+            }
+            id0 = Some(id);
+            got += n.saturating_sub(8);
+            i += 1;
+        }
+        let _ = self.s.set_read_timeout(self.timeout);
+        // A short message fails the length check below.
+        Ok(Some(if i == self.chunks {
+            got
+        } else {
+            got.min(self.len - 1)
+        }))
+    }
+
+    /// Checks and decodes `n` received bytes.
+    fn decode(&self, n: usize) -> Msg<T> {
+        let size = std::mem::size_of::<T>();
+        if n != self.len || n != size + self.pad {
+            return Msg::Corrupt;
+        }
+        let s: T = bytemuck::pod_read_unaligned(&self.buf[..size]);
+        if self.buf[n - 1] != fill_byte(s.stamp().seq) {
+            return Msg::Corrupt;
+        }
+        Msg::Whole(s)
+    }
+}
+
+impl<T: Sample> Subscribe<T> for SockSub<T> {
+    #[inline]
+    fn try_receive(&mut self) -> Result<Option<Msg<T>>, TransportError> {
+        Ok(self
+            .recv_once(MsgFlags::MSG_DONTWAIT)?
+            .map(|n| self.decode(n)))
+    }
+
+    fn receive_blocking(&mut self, timeout: Duration) -> Result<Option<Msg<T>>, TransportError> {
+        // One blocking receive (the timeout is a socket option, set only when it changes).
+        let t = Some(timeout.max(Duration::from_micros(1)));
+        if t != self.timeout {
+            self.s.set_read_timeout(t).map_err(io_err("SO_RCVTIMEO"))?;
+            self.timeout = t;
+        }
+        Ok(self.recv_once(MsgFlags::empty())?.map(|n| self.decode(n)))
+    }
+}
