@@ -46,6 +46,8 @@ pub enum BenchError {
         "interrupted (SIGINT/SIGTERM); the run's processes were stopped and its files removed"
     )]
     Interrupted,
+    #[error(transparent)]
+    Ping(#[from] crate::pingpong::PingError),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
@@ -137,11 +139,11 @@ impl LoopRun {
 
 /// The children of a run: killed and reaped on drop; the run's files and shared memory
 /// removed.
-struct Run {
+pub(crate) struct Run {
     kids: Vec<(String, Child)>,
     stop: Arc<AtomicBool>,
-    dir: PathBuf,
-    cfg: StackConfig,
+    pub(crate) dir: PathBuf,
+    pub(crate) cfg: StackConfig,
 }
 
 impl Drop for Run {
@@ -171,7 +173,38 @@ fn cpu_children_s() -> f64 {
 static RUN_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl Run {
-    fn spawn(&mut self, name: &str, exe: &Path, args: &[String]) -> Result<(), BenchError> {
+    /// A fresh run directory `<tmp>/<tag>.<pid>.<n>` and the stack configuration `cfg(tag,
+    /// dir)` written into it as `stack.toml`.
+    pub(crate) fn prepare(
+        tag: &str,
+        stop: &Arc<AtomicBool>,
+        cfg: impl FnOnce(&str, &Path) -> StackConfig,
+    ) -> Result<Self, BenchError> {
+        let n = RUN_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let pid = std::process::id();
+        // Short: a Unix socket path holds at most 107 bytes.
+        let dir = std::env::temp_dir().join(format!("{tag}.{pid}.{n}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).map_err(io("run directory"))?;
+        let cfg = cfg(&format!("{pid}x{n}"), &dir);
+        std::fs::write(dir.join("stack.toml"), cfg.to_toml_string())
+            .map_err(io("write stack.toml"))?;
+        if stop.load(Ordering::Relaxed) {
+            return Err(BenchError::Interrupted);
+        }
+        Ok(Run {
+            kids: Vec::new(),
+            stop: stop.clone(),
+            dir,
+            cfg,
+        })
+    }
+
+    pub(crate) fn config_path(&self) -> String {
+        self.dir.join("stack.toml").to_string_lossy().into_owned()
+    }
+
+    pub(crate) fn spawn(&mut self, name: &str, exe: &Path, args: &[String]) -> Result<(), BenchError> {
         let err = std::fs::File::create(self.dir.join(format!("{name}.stderr")))
             .map_err(io("stderr file"))?;
         let c = Command::new(exe)
@@ -186,7 +219,7 @@ impl Run {
     }
 
     /// Waits for `name` to exit (polling, so progress can be shown), at most `timeout`.
-    fn wait(
+    pub(crate) fn wait(
         &mut self,
         name: &str,
         timeout: Duration,
@@ -231,25 +264,11 @@ pub fn run_loop(
     progress: &mut dyn FnMut(f64),
 ) -> Result<LoopRun, BenchError> {
     spec.validate()?;
-    let n = RUN_COUNTER.fetch_add(1, Ordering::Relaxed);
-    let pid = std::process::id();
-    // Short: a Unix socket path holds at most 107 bytes.
-    let dir = std::env::temp_dir().join(format!("trmsb.{pid}.{n}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).map_err(io("run directory"))?;
-    let cfg = spec.stack_config(&format!("{pid}x{n}"), &dir);
-    let cfg_path = dir.join("stack.toml");
-    std::fs::write(&cfg_path, cfg.to_toml_string()).map_err(io("write stack.toml"))?;
-    if launcher.stop.load(Ordering::Relaxed) {
-        return Err(BenchError::Interrupted);
-    }
-    let mut run = Run {
-        kids: Vec::new(),
-        stop: launcher.stop.clone(),
-        dir: dir.clone(),
-        cfg,
-    };
-    let c = cfg_path.to_string_lossy().into_owned();
+    let mut run = Run::prepare("trmsb", &launcher.stop, |tag, dir| {
+        spec.stack_config(tag, dir)
+    })?;
+    let dir = run.dir.clone();
+    let c = run.config_path();
     let args = |extra: &[&str]| -> Vec<String> {
         ["--config", &c]
             .iter()

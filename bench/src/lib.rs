@@ -5,6 +5,7 @@
 //! There is no second loop here: a benchmark run is a configuration of the stack.
 
 pub mod driver;
+pub mod pingpong;
 pub mod report;
 pub mod roles;
 pub mod spec;

@@ -19,6 +19,7 @@ use rig::SimRig;
 use std::path::PathBuf;
 use std::time::Duration;
 use ticks::{Life, PlantLoop, Schedule, Stats};
+use trms_contract::samples::{CommandV1, MeasurementV1};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::PlantSummary;
 use trms_contract::topic::ServiceId;
@@ -123,11 +124,10 @@ fn run() -> i32 {
     let mut hb = Heartbeat::start();
     hb.ready("ports up, waiting for the loop to be wired");
     let wait = Duration::from_millis(cfg.stack.wait_for_peers_ms);
-    if !ports.await_wired(wait, || {
-        hb.alive();
-        true
-    }) && !wait.is_zero()
-    {
+    let wired = |p: &Ports| {
+        p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV1>()
+    };
+    if !ports.await_peers(wait, wired, || hb.alive()) && !wait.is_zero() {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }
     let stop = stop_flag();

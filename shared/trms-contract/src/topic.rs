@@ -32,6 +32,16 @@ impl Topic {
         }
     }
 
+    /// The service that publishes this topic in the loop (health: every service).
+    pub fn publisher(self) -> Option<ServiceId> {
+        match self {
+            Topic::Measurement => Some(ServiceId::Plant),
+            Topic::Estimate => Some(ServiceId::Observer),
+            Topic::Command => Some(ServiceId::Controller),
+            Topic::Health => None,
+        }
+    }
+
     /// The loop services that receive this topic (besides the logger and any extra
     /// subscribers): the observer needs the commands too, for delta1 of the previous tick.
     pub fn loop_receivers(self) -> &'static [ServiceId] {

@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use std::time::Duration;
-use trms_contract::samples::{CommandV1, MeasurementV1, Sample};
+use trms_contract::samples::Sample;
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::SendStats;
 use trms_contract::topic::Topic;
@@ -161,17 +161,16 @@ impl Ice {
         }))
     }
 
-    pub fn wired(&self, cfg: &StackConfig) -> bool {
-        let want = 1 + usize::from(cfg.stack.logger) + cfg.stack.extra_subscribers;
-        let m = self.services::<MeasurementV1>(cfg);
-        let c = self.services::<CommandV1>(cfg);
-        match (m, c) {
-            (Ok(m), Ok(c)) => {
-                m.ps.dynamic_config().number_of_subscribers() >= want
-                    && c.ps.dynamic_config().number_of_publishers() >= 1
-            }
-            _ => false,
-        }
+    /// Subscribers of `T`'s topic now (0 when the service cannot be opened).
+    pub fn subscribers<T: Sample>(&self, cfg: &StackConfig) -> usize {
+        self.services::<T>(cfg)
+            .map_or(0, |s| s.ps.dynamic_config().number_of_subscribers())
+    }
+
+    /// Publishers of `T`'s topic now.
+    pub fn publishers<T: Sample>(&self, cfg: &StackConfig) -> usize {
+        self.services::<T>(cfg)
+            .map_or(0, |s| s.ps.dynamic_config().number_of_publishers())
     }
 }
 
@@ -187,11 +186,13 @@ impl<T: Sample> Publish<T> for IcePub<T> {
     fn publish(&mut self, sample: &T) {
         match self.p.loan_slice_uninit(self.pad) {
             Ok(mut m) => {
-                *m.user_header_mut() = *sample;
                 let fill = fill_byte(sample.stamp().seq);
                 for b in m.payload_mut() {
                     b.write(fill);
                 }
+                let h = m.user_header_mut();
+                *h = *sample;
+                h.stamp_mut().published_ns = crate::clock::now_ns();
                 // SAFETY: every byte of the payload slice was written just above.
                 let m = unsafe { m.assume_init() };
                 if m.send().is_ok() {

@@ -52,8 +52,10 @@ pub enum Msg<T> {
 
 pub trait Publish<T: Sample> {
     /// Builds the message where the transport wants it (the loaned shared-memory slot, or
-    /// the send buffer) and hands it to every receiver. Never blocks: a delivery that cannot
-    /// be made now is counted as failed.
+    /// the send buffer), stamps `published_ns` the moment it is complete, and hands it to
+    /// every receiver: a hop measured from that stamp is the transfer alone, not the
+    /// building of the message. Never blocks: a delivery that cannot be made now is counted
+    /// as failed.
     fn publish(&mut self, sample: &T);
     fn stats(&self) -> SendStats;
 }
@@ -201,23 +203,39 @@ impl Ports {
         }
     }
 
-    /// Whether every peer the plant needs before its first tick is there: the receivers of
-    /// the measurements and a publisher of the commands.
-    pub fn wired(&self) -> bool {
+    /// Whether every configured receiver of `T`'s topic is there.
+    pub fn receivers_present<T: Sample>(&self) -> bool {
         match &self.inner {
-            Inner::Ice(i) => i.wired(&self.cfg),
-            Inner::Socket(d) => d.wired(&self.cfg),
+            Inner::Ice(i) => i.subscribers::<T>(&self.cfg) >= receivers(&self.cfg, T::TOPIC).len(),
+            Inner::Socket(d) => receivers(&self.cfg, T::TOPIC).iter().all(|e| d.is_ready(e)),
         }
     }
 
-    /// Waits (bounded) until [`Ports::wired`], polling every 5 ms and calling `alive` in
-    /// between; returns whether it got there.
-    pub fn await_wired(&self, timeout: Duration, mut alive: impl FnMut() -> bool) -> bool {
+    /// Whether the loop's publisher of `T`'s topic is there.
+    pub fn publisher_present<T: Sample>(&self) -> bool {
+        let Some(p) = T::TOPIC.publisher() else {
+            return true;
+        };
+        match &self.inner {
+            Inner::Ice(i) => i.publishers::<T>(&self.cfg) >= 1,
+            Inner::Socket(d) => d.is_ready(&Endpoint::Service(p)),
+        }
+    }
+
+    /// Waits (bounded) until `ready()`, polling every 5 ms and calling `alive` in between;
+    /// returns whether it got there.
+    pub fn await_peers(
+        &self,
+        timeout: Duration,
+        mut ready: impl FnMut(&Self) -> bool,
+        mut alive: impl FnMut(),
+    ) -> bool {
         let give_up = now_ns() + timeout.as_nanos() as u64;
-        while !self.wired() {
-            if now_ns() >= give_up || !alive() {
+        while !ready(self) {
+            if now_ns() >= give_up {
                 return false;
             }
+            alive();
             std::thread::sleep(Duration::from_millis(5));
         }
         true

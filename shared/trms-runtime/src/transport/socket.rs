@@ -22,10 +22,10 @@ use std::os::unix::fs::DirBuilderExt;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use trms_contract::samples::{CommandV1, MeasurementV1, Sample};
+use trms_contract::samples::Sample;
 use trms_contract::stack::{StackConfig, Transport};
 use trms_contract::summary::SendStats;
-use trms_contract::topic::{ServiceId, Topic};
+use trms_contract::topic::Topic;
 
 /// Payload bytes per datagram: UDP's limit is 65,507 with the chunk header; a Unix datagram
 /// is bounded by the send buffer (these stay under the default 208 KiB).
@@ -170,15 +170,9 @@ impl Dir {
             .map_err(io_err(format!("write {}", p.display())))
     }
 
-    /// The receivers of the measurements are bound and the command's publisher is up.
-    pub fn wired(&self, cfg: &StackConfig) -> bool {
-        let ready = |e: &Endpoint| self.path.join(format!("ready.{}", e.name())).exists();
-        receivers(cfg, MeasurementV1::TOPIC).iter().all(ready)
-            && receivers(cfg, CommandV1::TOPIC)
-                .iter()
-                .filter(|e| **e != Endpoint::Service(ServiceId::Plant))
-                .all(ready)
-            && ready(&Endpoint::Service(ServiceId::Controller))
+    /// Whether `e` marked its ports ready.
+    pub fn is_ready(&self, e: &Endpoint) -> bool {
+        self.path.join(format!("ready.{}", e.name())).exists()
     }
 }
 
@@ -283,9 +277,11 @@ impl SockPub {
 impl<T: Sample> Publish<T> for SockPub {
     #[inline]
     fn publish(&mut self, sample: &T) {
-        let h = bytemuck::bytes_of(sample);
-        self.buf[..h.len()].copy_from_slice(h);
-        self.buf[h.len()..].fill(fill_byte(sample.stamp().seq));
+        let n = std::mem::size_of::<T>();
+        self.buf[n..].fill(fill_byte(sample.stamp().seq));
+        let mut s = *sample;
+        s.stamp_mut().published_ns = now_ns();
+        self.buf[..n].copy_from_slice(bytemuck::bytes_of(&s));
         self.msg_id = self.msg_id.wrapping_add(1);
         let (len, kind) = (self.buf.len(), self.kind);
         for p in &mut self.peers {

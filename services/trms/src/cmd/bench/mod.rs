@@ -2,12 +2,15 @@
 //! sockets and UDP with each waiting strategy, beside the raw timer of the same minutes.
 //! The measuring is in `trms-bench`; this module is the command line, the plots and the files.
 
+mod compare;
+mod matrix;
+mod pingpong;
+
 use crate::plot;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
-use trms_bench::driver::{run_loop, Launcher, LoopResult, LoopRun};
-use trms_bench::report::{self, Machine, MatrixReport};
+use trms_bench::driver::{run_loop, Launcher, LoopResult};
 use trms_bench::spec::LoopSpec;
 use trms_contract::stack::{StackConfig, Transport, Wait};
 use trms_contract::topic::Topic;
@@ -25,7 +28,16 @@ enum BenchCommand {
     Loop(LoopArgs),
     /// Every variant: transports x waiting strategies x {0, 8} passive subscribers x payloads
     /// {64 B, 4 KiB, 64 KiB} at 1 kHz, plus 5 kHz for the best variant; one Markdown report.
-    Matrix(MatrixArgs),
+    Matrix(matrix::MatrixArgs),
+    /// One-way latency of handing a message (64 B .. 1 MiB) between two busy-waiting
+    /// processes over iceoryx2, Unix sockets or UDP: what zero-copy buys.
+    Pingpong(pingpong::PingArgs),
+    /// The whole stack against the bare loop for each waiting strategy and real-time
+    /// priority, alternated in the same minutes; lockstep throughput. One Markdown report.
+    Compare(compare::CompareArgs),
+    /// (internal) the answering side of `trms bench pingpong`.
+    #[command(hide = true)]
+    Pong(pingpong::PongArgs),
     /// (internal) a passive subscriber of a benchmark run.
     #[command(hide = true)]
     Passive(PassiveArgs),
@@ -67,23 +79,6 @@ struct LoopArgs {
     json: bool,
 }
 
-#[derive(Args)]
-struct MatrixArgs {
-    /// Short cells (finishes in under two minutes): a smoke test of the whole matrix, too
-    /// short for trustworthy tails.
-    #[arg(long)]
-    quick: bool,
-    /// Seconds per cell (default 10, or 0.4 with --quick); the raw timer runs as long again.
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Report directory (default runs/bench-matrix-<pid>).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Reuse the cells already measured in --out (their summary.json), run only the missing
-    /// ones: continues an interrupted matrix.
-    #[arg(long)]
-    resume: bool,
-}
 
 #[derive(Args)]
 struct PassiveArgs {
@@ -111,7 +106,10 @@ struct TimerArgs {
 pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchCommand::Loop(l) => bench_loop(l),
-        BenchCommand::Matrix(m) => matrix(m),
+        BenchCommand::Matrix(m) => matrix::run(m),
+        BenchCommand::Pingpong(p) => pingpong::run(p),
+        BenchCommand::Compare(c) => compare::run(c),
+        BenchCommand::Pong(p) => pingpong::pong(p),
         BenchCommand::Passive(p) => {
             let cfg = StackConfig::load(&p.config)?;
             Ok(trms_bench::roles::passive(&cfg, p.index, p.max_s)?)
@@ -140,7 +138,7 @@ pub fn launcher() -> anyhow::Result<Launcher> {
     })
 }
 
-fn spec(
+pub(crate) fn spec(
     transport: Transport,
     wait: Wait,
     rate: f64,
@@ -161,7 +159,7 @@ fn spec(
     }
 }
 
-fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<crate::plot::Curve> {
+pub(crate) fn hgrm_series(run_dir: &Path, names: &[(&str, &str)]) -> Vec<crate::plot::Curve> {
     names
         .iter()
         .map(|(file, label)| {
@@ -289,189 +287,4 @@ fn print_loop(r: &LoopResult, out: &Path) {
         );
     }
     println!("files: {}", out.display());
-}
-
-/// Where the matrix keeps one cell's files (also how `--resume` finds it).
-fn cell_dir(
-    out: &Path,
-    transport: Transport,
-    wait: Wait,
-    payload: usize,
-    subs: usize,
-    rate: f64,
-) -> PathBuf {
-    out.join("cells").join(format!(
-        "{}-{}-{payload}B-{subs}subs-{rate}Hz",
-        transport.name(),
-        wait.name()
-    ))
-}
-
-const PAYLOADS: [usize; 3] = [64, 4096, 65536];
-const SUBSCRIBERS: [usize; 2] = [0, 8];
-
-fn matrix(a: MatrixArgs) -> anyhow::Result<()> {
-    let dur = a.duration.unwrap_or(if a.quick { 0.4 } else { 10.0 });
-    if !(dur.is_finite() && dur > 0.0) {
-        bail!("--duration must be positive, got {dur}");
-    }
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("runs/bench-matrix-{}", std::process::id())));
-    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
-    let mut plan: Vec<LoopSpec> = Vec::new();
-    for &subs in &SUBSCRIBERS {
-        for &p in &PAYLOADS {
-            for t in Transport::ALL {
-                for w in Wait::ALL {
-                    plan.push(spec(t, w, 1000.0, dur, subs, p, 50));
-                }
-            }
-        }
-    }
-    // + 2 rate cells, chosen once the 1 kHz cells are in.
-    let total = plan.len() + 2;
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{msg:40} [{bar:30}] {pos}/{len} eta {eta}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let l = launcher()?;
-    let mut cells: Vec<LoopResult> = Vec::new();
-    let one = |s: LoopSpec, cells: &mut Vec<LoopResult>| -> anyhow::Result<()> {
-        bar.set_message(format!(
-            "{} {} B +{} @{} Hz",
-            s.label(),
-            s.payload_bytes,
-            s.extra_subscribers,
-            s.rate_hz
-        ));
-        let dir = cell_dir(
-            &out,
-            s.transport,
-            s.wait,
-            s.payload_bytes,
-            s.extra_subscribers,
-            s.rate_hz,
-        );
-        if a.resume {
-            if let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) {
-                // Only a cell measured with this run's duration counts as done.
-                let done = serde_json::from_str::<LoopResult>(&text)
-                    .ok()
-                    .filter(|r| r.duration_s == dur);
-                if let Some(r) = done {
-                    cells.push(r);
-                    bar.inc(1);
-                    return Ok(());
-                }
-            }
-        }
-        let run: LoopRun =
-            run_loop(s, &l, &mut |_| {}).with_context(|| format!("cell {}", dir.display()))?;
-        run.write(&dir)?;
-        cells.push(run.result);
-        bar.inc(1);
-        Ok(())
-    };
-    // A discarded warm-up cell first: the first processes of a session pay for page cache
-    // and CPU-frequency effects that would otherwise land on the matrix's first cell.
-    bar.set_message("warm-up (discarded)");
-    run_loop(
-        spec(
-            Transport::Iceoryx2,
-            Wait::Block,
-            1000.0,
-            dur.min(1.0),
-            0,
-            64,
-            50,
-        ),
-        &l,
-        &mut |_| {},
-    )
-    .context("warm-up cell")?;
-    for s in plan {
-        one(s, &mut cells)?;
-    }
-    // 5 kHz: the best variant (lowest e2e p50 at 64 B) and the blocking iceoryx2 chain as
-    // the reference (or, if that is the best, the runner-up).
-    let ranked: Vec<(Transport, Wait)> = report::ranked(&cells, PAYLOADS[0])
-        .iter()
-        .map(|c| (c.transport, c.wait))
-        .collect();
-    let best = *ranked.first().context("no 1 kHz cells")?;
-    let reference = (Transport::Iceoryx2, Wait::Block);
-    let second = if best == reference {
-        ranked.get(1).copied().unwrap_or(reference)
-    } else {
-        reference
-    };
-    for (t, w) in [best, second] {
-        one(spec(t, w, 5000.0, dur, 0, PAYLOADS[0], 50), &mut cells)?;
-    }
-    bar.finish_and_clear();
-
-    // Plots: one per (payload, subscribers), e2e of every variant.
-    let mut plots = Vec::new();
-    for &subs in &SUBSCRIBERS {
-        for &p in &PAYLOADS {
-            let mut series = Vec::new();
-            for c in cells
-                .iter()
-                .filter(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
-            {
-                let dir = cell_dir(&out, c.transport, c.wait, p, subs, c.rate);
-                series.push((
-                    format!("{}/{}", c.transport.name(), c.wait.name()),
-                    plot::read_hgrm(&dir.join("e2e.hgrm")),
-                ));
-            }
-            if let Some(t) = cells
-                .iter()
-                .find(|c| c.payload_bytes == p && c.extra_subscribers == subs && c.rate == 1000.0)
-            {
-                let dir = cell_dir(&out, t.transport, t.wait, p, subs, t.rate);
-                series.push((
-                    "raw timer".into(),
-                    plot::read_hgrm(&dir.join("raw_timer.hgrm")),
-                ));
-            }
-            let file = format!("e2e-{p}B-{subs}subs.png");
-            plot::latency(
-                &out.join(&file),
-                &format!("end-to-end at 1 kHz, {p} B payload, {subs} passive subscribers"),
-                &series,
-            )?;
-            plots.push((format!("{p} B, {subs} passive subscribers"), file));
-        }
-    }
-    let machine = Machine::here();
-    let micro = report::criterion_results(Path::new("target/criterion"));
-    let command = format!(
-        "trms bench matrix{} --duration {dur}",
-        if a.quick { " --quick" } else { "" }
-    );
-    let md = report::matrix_markdown(&MatrixReport {
-        machine: &machine,
-        command: &command,
-        cell_duration_s: dur,
-        cells: &cells,
-        plots: &plots,
-        micro: &micro,
-        payloads: &PAYLOADS,
-        subscribers: &SUBSCRIBERS,
-    });
-    std::fs::write(out.join("report.md"), &md)?;
-    std::fs::write(
-        out.join("results.json"),
-        serde_json::to_string_pretty(&serde_json::json!({"machine": machine, "cells": cells}))?
-            + "\n",
-    )?;
-    println!(
-        "{} cells; report: {}",
-        cells.len(),
-        out.join("report.md").display()
-    );
-    Ok(())
 }
