@@ -237,15 +237,27 @@ impl<T: Sample> Subscribe<T> for IceSub<T> {
             return Ok(Some(m));
         }
         match &self.l {
-            // Consumes the pending notification (possibly an old one: then this returns at
-            // once and the caller waits again).
-            Some(l) => {
-                let _ = l.timed_wait(|_| {}, timeout);
-            }
+            Some(l) => wait_readable(l, timeout),
             None => std::thread::sleep(timeout),
         }
         self.try_receive()
     }
+}
+
+/// Blocks until the listener has a notification (or `timeout`), then consumes it (possibly
+/// an old one: then this returns at once and the caller waits again). One `ppoll` with a
+/// nanosecond timeout and one non-blocking receive: iceoryx2's own `timed_wait` switches the
+/// socket to blocking mode, sets a receive timeout, receives and switches back (seven system
+/// calls per wait, measured with `strace -c` on the plant).
+fn wait_readable(l: &Listener<S>, timeout: Duration) {
+    use nix::poll::{ppoll, PollFd, PollFlags};
+    // SAFETY: the descriptor belongs to the listener, which outlives this call; it is only
+    // borrowed here (never stored, never closed).
+    let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(l.file_descriptor().native_handle()) };
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+    let _ = ppoll(&mut fds, Some(ts), None);
+    let _ = l.try_wait(|_| {});
 }
 
 /// Creates this process's node with the stack's iceoryx2 configuration (its own prefix and
