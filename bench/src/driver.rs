@@ -204,7 +204,12 @@ impl Run {
         self.dir.join("stack.toml").to_string_lossy().into_owned()
     }
 
-    pub(crate) fn spawn(&mut self, name: &str, exe: &Path, args: &[String]) -> Result<(), BenchError> {
+    pub(crate) fn spawn(
+        &mut self,
+        name: &str,
+        exe: &Path,
+        args: &[String],
+    ) -> Result<(), BenchError> {
         let err = std::fs::File::create(self.dir.join(format!("{name}.stderr")))
             .map_err(io("stderr file"))?;
         let c = Command::new(exe)

@@ -124,9 +124,8 @@ fn run() -> i32 {
     let mut hb = Heartbeat::start();
     hb.ready("ports up, waiting for the loop to be wired");
     let wait = Duration::from_millis(cfg.stack.wait_for_peers_ms);
-    let wired = |p: &Ports| {
-        p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV1>()
-    };
+    let wired =
+        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV1>();
     if !ports.await_peers(wait, wired, || hb.alive()) && !wait.is_zero() {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }

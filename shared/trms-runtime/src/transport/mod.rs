@@ -256,6 +256,11 @@ pub fn cleanup(cfg: &StackConfig) -> usize {
     removed
 }
 
+/// How often a socket publisher retries a receiver it cannot reach.
+pub fn socket_reconnect_interval() -> Duration {
+    socket::RECONNECT
+}
+
 /// Where a socket stack meets (for tests and tools).
 pub fn socket_dir(cfg: &StackConfig) -> PathBuf {
     cfg.stack.socket_dir()

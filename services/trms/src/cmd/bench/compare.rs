@@ -116,7 +116,13 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
                 bare = Some(run_loop(bare_spec.clone(), &l, &mut |_| {})?);
                 bar.inc(1);
             }
-            let s = stack_run(&a, Mode::Realtime, wait, prio, &out.join(format!("stack-{tag}")))?;
+            let s = stack_run(
+                &a,
+                Mode::Realtime,
+                wait,
+                prio,
+                &out.join(format!("stack-{tag}")),
+            )?;
             bar.inc(1);
             let bare = match bare {
                 Some(b) => b,
@@ -139,7 +145,13 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         }
     }
     bar.set_message("lockstep throughput");
-    let lock = stack_run(&a, Mode::Lockstep, Wait::Block, 0, &out.join("stack-lockstep"))?;
+    let lock = stack_run(
+        &a,
+        Mode::Lockstep,
+        Wait::Block,
+        0,
+        &out.join("stack-lockstep"),
+    )?;
     bar.inc(1);
     let b2b = run_loop(
         spec(Transport::Iceoryx2, Wait::Block, 0.0, a.duration, 0, 1, 50),
@@ -196,25 +208,47 @@ fn markdown(a: &CompareArgs, pairs: &[Pair], lock_cps: f64, b2b_cps: f64) -> Str
             100.0 * b.cpu_share
         );
     }
-    let _ = writeln!(s, "\n## Targets (medians over the rounds)\n\n| target | measured | verdict |\n|---|---|---|");
+    let _ = writeln!(
+        s,
+        "\n## Targets (medians over the rounds)\n\n| target | measured | verdict |\n|---|---|---|"
+    );
     let verdict = |ok: bool| if ok { "met" } else { "**not met**" };
     for prio in &a.rt_priorities {
         let of = |w: Wait| -> Vec<&Pair> {
-            pairs.iter().filter(|p| p.wait == w && p.rt_priority == *prio).collect()
+            pairs
+                .iter()
+                .filter(|p| p.wait == w && p.rt_priority == *prio)
+                .collect()
         };
         let med = |v: &[&Pair], f: &dyn Fn(&Pair) -> f64| median(v.iter().map(|p| f(p)).collect());
         for w in &a.waits {
             let v = of(*w);
             let r = med(&v, &|p| p.stack_e2e.p50 / p.bare.e2e_us.p50);
-            let _ = writeln!(s, "| priority {prio}, {}: stack and bare loop within 1.1x at p50 | {r:.2}x | {} |", w.name(), verdict((1.0 / 1.1..=1.1).contains(&r)));
+            let _ = writeln!(
+                s,
+                "| priority {prio}, {}: stack and bare loop within 1.1x at p50 | {r:.2}x | {} |",
+                w.name(),
+                verdict((1.0 / 1.1..=1.1).contains(&r))
+            );
         }
         let (b, t) = (of(Wait::Block), of(Wait::Timed));
         if !b.is_empty() && !t.is_empty() {
             let p50 = med(&t, &|p| p.stack_e2e.p50) / med(&b, &|p| p.stack_e2e.p50);
             let p99 = med(&t, &|p| p.stack_e2e.p99) / med(&b, &|p| p.stack_e2e.p99);
-            let (mt, mb) = (med(&t, &|p| p.stack_misses as f64), med(&b, &|p| p.stack_misses as f64));
-            let _ = writeln!(s, "| priority {prio}: stack timed e2e p50 <= 0.5x block | {p50:.2}x | {} |", verdict(p50 <= 0.5));
-            let _ = writeln!(s, "| priority {prio}: stack timed e2e p99 no worse than block | {p99:.2}x | {} |", verdict(p99 <= 1.0));
+            let (mt, mb) = (
+                med(&t, &|p| p.stack_misses as f64),
+                med(&b, &|p| p.stack_misses as f64),
+            );
+            let _ = writeln!(
+                s,
+                "| priority {prio}: stack timed e2e p50 <= 0.5x block | {p50:.2}x | {} |",
+                verdict(p50 <= 0.5)
+            );
+            let _ = writeln!(
+                s,
+                "| priority {prio}: stack timed e2e p99 no worse than block | {p99:.2}x | {} |",
+                verdict(p99 <= 1.0)
+            );
             let _ = writeln!(s, "| priority {prio}: stack timed deadline misses no more than block | {mt} vs {mb} | {} |", verdict(mt <= mb));
         }
     }

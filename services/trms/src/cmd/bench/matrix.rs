@@ -48,7 +48,15 @@ fn cell_dir(out: &Path, c: &LoopSpec) -> PathBuf {
 fn cell_dir_of(out: &Path, r: &LoopResult) -> PathBuf {
     cell_dir(
         out,
-        &spec(r.transport, r.wait, r.rate, r.duration_s, r.extra_subscribers, r.payload_bytes, 50),
+        &spec(
+            r.transport,
+            r.wait,
+            r.rate,
+            r.duration_s,
+            r.extra_subscribers,
+            r.payload_bytes,
+            50,
+        ),
     )
 }
 
@@ -129,7 +137,15 @@ pub fn run(a: MatrixArgs) -> anyhow::Result<()> {
     // A discarded warm-up cell first: the first processes of a session pay for page cache
     // and CPU-frequency effects that would otherwise land on the matrix's first cell.
     cells.bar.set_message("warm-up (discarded)");
-    let warm = spec(Transport::Iceoryx2, Wait::Block, 1000.0, dur.min(1.0), 0, 64, 50);
+    let warm = spec(
+        Transport::Iceoryx2,
+        Wait::Block,
+        1000.0,
+        dur.min(1.0),
+        0,
+        64,
+        50,
+    );
     run_loop(warm, &cells.launcher, &mut |_| {}).context("warm-up cell")?;
     for s in plan {
         cells.one(s)?;

@@ -79,7 +79,6 @@ struct LoopArgs {
     json: bool,
 }
 
-
 #[derive(Args)]
 struct PassiveArgs {
     #[arg(long)]

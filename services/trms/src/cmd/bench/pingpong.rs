@@ -40,7 +40,12 @@ pub fn pong(a: PongArgs) -> anyhow::Result<()> {
     Ok(pingpong::pong(&cfg)?)
 }
 
-fn one(l: &trms_bench::driver::Launcher, t: Transport, payload: usize, d: f64) -> anyhow::Result<PingResult> {
+fn one(
+    l: &trms_bench::driver::Launcher,
+    t: Transport,
+    payload: usize,
+    d: f64,
+) -> anyhow::Result<PingResult> {
     let spec = PingSpec {
         transport: t,
         payload_bytes: payload,
@@ -87,13 +92,20 @@ pub fn run(a: PingArgs) -> anyhow::Result<()> {
     println!("| payload | iceoryx2 p50 / p99 us | uds p50 / p99 us | udp p50 / p99 us | uds / iceoryx2 p50 | udp / iceoryx2 p50 |\n|---|---|---|---|---|---|");
     for p in PAYLOADS {
         let get = |t: Transport| all.iter().find(|r| r.payload == p && r.transport == t);
-        let (Some(i), Some(u), Some(d)) = (get(Transport::Iceoryx2), get(Transport::Uds), get(Transport::Udp)) else {
+        let (Some(i), Some(u), Some(d)) = (
+            get(Transport::Iceoryx2),
+            get(Transport::Uds),
+            get(Transport::Udp),
+        ) else {
             continue;
         };
         let c = |r: &PingResult| format!("{:.2} / {:.2}", r.one_way_us.p50, r.one_way_us.p99);
         println!(
             "| {} | {} | {} | {} | {:.1}x | {:.1}x |",
-            size(p), c(i), c(u), c(d),
+            size(p),
+            c(i),
+            c(u),
+            c(d),
             u.one_way_us.p50 / i.one_way_us.p50,
             d.one_way_us.p50 / i.one_way_us.p50
         );
