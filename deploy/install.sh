@@ -47,7 +47,7 @@ put() {
   local mode=$1 src=$2 dst=$3
   if [ -f "$dst" ] && cmp -s "$src" "$dst"; then return 0; fi
   run install -D -m "$mode" "$src" "$dst"
-  say "installed $dst"
+  [ "$dry" = 1 ] || say "installed $dst"
 }
 # Config files: a file the lab edited is kept; the new default goes beside it.
 put_config() {

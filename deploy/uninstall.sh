@@ -24,7 +24,8 @@ prefix=${prefix%/}
 root=${prefix:-/}
 say() { printf '%s\n' "$*"; }
 run() { if [ "$dry" = 1 ]; then say "would run: $*"; else "$@"; fi; }
-rm_file() { if [ -e "$1" ] || [ -L "$1" ]; then run rm -f "$1"; say "removed $1"; fi; }
+# In a dry run `run` already printed the action: nothing was removed, so nothing is reported.
+rm_file() { if [ -e "$1" ] || [ -L "$1" ]; then run rm -f "$1"; [ "$dry" = 1 ] || say "removed $1"; fi; }
 
 if [ "$root" = / ] && [ "$dry" = 0 ] && [ "$(id -u)" != 0 ]; then
   echo "uninstall.sh: removing from / needs root (sudo), or use --prefix DIR / --dry-run" >&2
@@ -42,7 +43,7 @@ rm_file "$prefix/usr/local/share/doc/trms/deploy/README.md"
 [ -d "$prefix/usr/local/share/doc/trms/deploy" ] && run rmdir --ignore-fail-on-non-empty "$prefix/usr/local/share/doc/trms/deploy" "$prefix/usr/local/share/doc/trms"
 if [ "$purge" = 1 ]; then
   for d in "$prefix/etc/trms" "$prefix/var/lib/trms" "$prefix/run/trms"; do
-    if [ -e "$d" ]; then run rm -rf "$d"; say "removed $d"; fi
+    if [ -e "$d" ]; then run rm -rf "$d"; [ "$dry" = 1 ] || say "removed $d"; fi
   done
   # Shared memory the stack may have left after a crash (its prefix from stack.toml).
   if [ "$root" = / ]; then
