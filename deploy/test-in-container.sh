@@ -234,15 +234,23 @@ on_exit() {
   shutdown_container
   unmount_under "$root.building"
   if [ -n "$mnt_before" ]; then
-    local left=() shm_now mnt_now procs
-    shm_now=$(ls -A /dev/shm)
-    mnt_now=$(findmnt -rn -o TARGET | sort)
-    [ "$shm_now" = "$shm_before" ] || left+=("shared memory: $(comm -13 <(echo "$shm_before") <(echo "$shm_now") | tr '\n' ' ')")
-    [ "$mnt_now" = "$mnt_before" ] || left+=("mounts: $(comm -13 <(echo "$mnt_before") <(echo "$mnt_now") | tr '\n' ' ')")
+    # Other people's work on this machine may add /dev/shm files or mounts meanwhile: what
+    # counts is what this test could have left, i.e. anything naming the container, its root
+    # or nspawn, the deployment's iceoryx2 prefix (the container has its own /dev/shm, so it
+    # must never appear here) and the prefixes of the host `trms run`s of --e2e.
+    local left=() shm_new mnt_now procs ours other
+    shm_new=$(comm -13 <(echo "$shm_before") <(ls -A /dev/shm | sort))
+    ours="^(trms_$(for f in "$out"/e2e-host*/stack.toml; do [ -f "$f" ] && sed -n 's/^iceoryx_prefix = "\(.*\)"/|\1/p' "$f"; done | tr -d '\n'))"
+    other=$(printf '%s' "$shm_new" | grep -v -E "$ours" | grep -c . )
+    shm_new=$(printf '%s' "$shm_new" | grep -E "$ours" | tr '\n' ' ')
+    [ -z "${shm_new// /}" ] || left+=("shared memory: $shm_new")
+    mnt_now=$(findmnt -rn -o TARGET,SOURCE | grep -F -e "$root" -e "$cache" -e nspawn -e "$machine")
+    [ -z "$mnt_now" ] || left+=("mounts: $(echo "$mnt_now" | tr '\n' ' ')")
     procs=$(for p in /proc/[0-9]*; do [ "$(readlink "$p/root" 2>/dev/null)" = "$root" ] && echo "${p#/proc/}"; done | tr '\n' ' ')
     [ -z "$procs" ] || left+=("processes rooted in the container: $procs")
+    [ -z "$nspawn_pid" ] || left+=("nspawn $nspawn_pid still running")
     if [ ${#left[@]} = 0 ]; then
-      check host-clean 0 "container gone; no new mount, process or /dev/shm file on the host"
+      check host-clean 0 "container gone; no mount, process or /dev/shm file of this test left on the host (new /dev/shm files of other users meanwhile: $other)"
     else
       check host-clean 1 "${left[*]}"
     fi
@@ -581,11 +589,13 @@ report_times() {
       wd=$(jev "$m" "$u" 'Watchdog timeout')
       died=$(jev "$m" "$u" 'Main process exited')
       ready=$(jev "$m" "$u" '^Started ')
-      local others=""
+      # The stages' WatchdogSec is twice the plant's: the hung plant is restarted alone.
+      local others="" o t
       for o in trms-observer trms-controller trms-logger; do
-        [ -n "$(jev "$m" "$o" 'Watchdog timeout')" ] && [ "$(ms "$m" "$(jev "$m" "$o" 'Watchdog timeout')")" -lt 5000 ] && others+=" ${o#trms-}"
+        t=$(jev "$m" "$o" 'Watchdog timeout')
+        [ -n "$t" ] && [ "$(ms "$m" "$t")" -lt 8000 ] && others+=" ${o#trms-}"
       done
-      check time-watchdog "$([ -n "$wd" ] && [ -n "$ready" ] && echo 0 || echo 1)" "SIGSTOP -> 'Watchdog timeout' $(ms "$m" "$wd") ms -> exited $(ms "$m" "$died") ms -> READY again $(ms "$m" "$ready") ms; watchdog also fired for:${others:- none}"
+      check time-watchdog "$([ -n "$wd" ] && [ -n "$ready" ] && [ -z "$others" ] && echo 0 || echo 1)" "SIGSTOP -> 'Watchdog timeout' $(ms "$m" "$wd") ms -> exited $(ms "$m" "$died") ms -> READY again $(ms "$m" "$ready") ms; the stages' watchdogs fired too for:${others:- none}"
     else
       died=$(jev "$m" "$u" 'Main process exited, code=killed')
       ready=$(jev "$m" "$u" '^Started ')
@@ -656,8 +666,11 @@ e2e_line() { # e2e_line PLANT_JSON
 
 run_e2e() {
   local r ok=0
-  # The host run gets the deployment's stack.toml without its paths (trms run sets its own).
+  # The host runs get the deployment's stack.toml without its paths (trms run sets its own),
+  # as shipped (cpu = -1: unpinned) and with the loop threads on CPU 1 (cpu = 1), as the
+  # units' CPUAffinity=1 puts them (the logger then is not pinned to CPU 0 as its unit is).
   sed -e 's|^iceoryx_config = .*|iceoryx_config = ""|' "$repo/deploy/etc/trms/stack.toml" >"$out/host-stack.toml"
+  sed -e 's|^cpu = .*|cpu = 1|' "$out/host-stack.toml" >"$out/host-stack-cpu1.toml"
   ct sed -i -e 's/^TRMS_SCENARIO=.*/TRMS_SCENARIO=stabilize/' -e "s/^TRMS_DURATION=.*/TRMS_DURATION=$e2e/" /etc/trms/trms.env
   for r in $(seq 1 "$rounds"); do
     ct systemctl reset-failed 'trms-*' >/dev/null 2>&1
@@ -669,16 +682,19 @@ run_e2e() {
     ct -t 60 systemctl stop trms.target
     ct cat /var/lib/trms/run/plant.json >"$out/e2e-systemd-$r.json" 2>/dev/null || ok=1
     echo "$ts systemd: $(e2e_line "$out/e2e-systemd-$r.json" 2>/dev/null)" >>"$out/e2e.txt"
-    ts=$(date -u +%FT%TZ)
-    rm -rf "$out/e2e-host-$r"
-    timeout $((e2e * 2 + 90)) "$bindir/trms" run --scenario stabilize --mode realtime --duration "$e2e" \
-      --config "$out/host-stack.toml" --json --out "$out/e2e-host-$r" >"$out/e2e-host-$r.stdout" 2>&1 || ok=1
-    cp "$out/e2e-host-$r/plant.json" "$out/e2e-host-$r.json" 2>/dev/null || ok=1
-    echo "$ts host trms run: $(e2e_line "$out/e2e-host-$r.json" 2>/dev/null)" >>"$out/e2e.txt"
+    local v
+    for v in "" -cpu1; do
+      ts=$(date -u +%FT%TZ)
+      rm -rf "$out/e2e-host$v-$r"
+      timeout $((e2e * 2 + 90)) "$bindir/trms" run --scenario stabilize --mode realtime --duration "$e2e" \
+        --config "$out/host-stack$v.toml" --json --out "$out/e2e-host$v-$r" >"$out/e2e-host$v-$r.stdout" 2>&1 || ok=1
+      cp "$out/e2e-host$v-$r/plant.json" "$out/e2e-host$v-$r.json" 2>/dev/null || ok=1
+      echo "$ts host trms run${v:+ (cpu = 1)}: $(e2e_line "$out/e2e-host$v-$r.json" 2>/dev/null)" >>"$out/e2e.txt"
+    done
   done
   jq -e '.rt.fifo_priority != null' "$out"/e2e-systemd-*.json >/dev/null 2>&1 || ok=1
   check e2e "$ok" "$rounds x ${e2e} s stabilize, systemd vs host (see $out/e2e.txt):"
-  sed 's/^/      /' "$out/e2e.txt" | tail -n $((rounds * 2))
+  sed 's/^/      /' "$out/e2e.txt"
 }
 
 # ---------------------------------------------------------------------------------------
@@ -688,8 +704,8 @@ mkdir -p "$out"
 : >"$out/checks.log"
 if [ "$rebuild" = 1 ] || [ ! -f "$root/.trms-test-root" ]; then build_root; fi
 note "root: $(cat "$root/.trms-test-root")"
-shm_before=$(ls -A /dev/shm)
-mnt_before=$(findmnt -rn -o TARGET | sort)
+shm_before=$(ls -A /dev/shm | sort)
+mnt_before=$(findmnt -rn -o TARGET,SOURCE | grep -F -e "$root" -e "$cache" -e nspawn -e "$machine"; echo checked)
 trap on_exit EXIT
 trap 'exit 130' INT TERM
 
