@@ -217,6 +217,8 @@ shutdown_container() {
   fi
   wait "$nspawn_pid" 2>/dev/null
   nspawn_pid=
+  # nspawn removes its propagation directory itself, except when it had to be killed.
+  rmdir "/run/systemd/nspawn/propagate/$machine" 2>/dev/null
   if [ "$nspawn_dir_existed" = 0 ]; then
     rmdir /run/systemd/nspawn/propagate /run/systemd/nspawn/locks /run/systemd/nspawn 2>/dev/null
   fi
@@ -249,6 +251,7 @@ on_exit() {
     procs=$(for p in /proc/[0-9]*; do [ "$(readlink "$p/root" 2>/dev/null)" = "$root" ] && echo "${p#/proc/}"; done | tr '\n' ' ')
     [ -z "$procs" ] || left+=("processes rooted in the container: $procs")
     [ -z "$nspawn_pid" ] || left+=("nspawn $nspawn_pid still running")
+    [ ! -e "/run/systemd/nspawn/propagate/$machine" ] || left+=("/run/systemd/nspawn/propagate/$machine")
     if [ ${#left[@]} = 0 ]; then
       check host-clean 0 "container gone; no mount, process or /dev/shm file of this test left on the host (new /dev/shm files of other users meanwhile: $other)"
     else
@@ -354,14 +357,14 @@ t_start=
 t0_ns=
 period_ns=
 check_start() {
-  local ok=0 u
+  local ok=0 u bad=""
   t_start=$(now_us)
-  ct -t 60 systemctl start trms.target || { ok=1; note "systemctl start trms.target failed"; }
+  ct -t 60 systemctl start trms.target || { ok=1; bad+=" systemctl start failed;"; }
   for u in $units; do
-    wait_for 10 active_running "$u" || { ok=1; note "$u: $(prop "$u" ActiveState)/$(prop "$u" SubState)"; }
+    wait_for 10 active_running "$u" || { ok=1; bad+=" ${u#trms-} $(prop "$u" ActiveState)/$(prop "$u" SubState);"; }
     show "$u" start
-    [ "$(prop "$u" Type)" = notify ] || ok=1
-    [ -n "$(prop "$u" StatusText)" ] || { ok=1; note "$u: no STATUS= from READY"; }
+    [ "$(prop "$u" Type)" = notify ] || { ok=1; bad+=" ${u#trms-} not Type=notify;"; }
+    [ -n "$(prop "$u" StatusText)" ] || { ok=1; bad+=" ${u#trms-} no STATUS=;"; }
   done
   # Order: every stage was started after the plant was READY (Type=notify, After=).
   local ready_plant order=ok
@@ -370,7 +373,7 @@ check_start() {
     [ "$(prop "$u" ExecMainStartTimestampMonotonic)" -ge "$ready_plant" ] || { order="$u started before the plant was ready"; ok=1; }
   done
   ct systemctl --no-pager status 'trms-*' >"$out/status-start.txt" 2>&1
-  check start "$ok" "trms.target: all four active (running) after READY (Type=notify, STATUS= set), plant READY before the others started: $order"
+  check start "$ok" "trms.target: all four active (running) after READY (Type=notify, STATUS= set), plant READY before the others started: $order${bad:+; failed:$bad}"
 }
 
 # The run's schedule (tick 0 on the monotonic clock, the period), from the checkpoint.
@@ -431,6 +434,11 @@ check_rt_limit() {
   local want pid lim fifo
   want=$(want_prio)
   pid=$(prop trms-plant MainPID)
+  if [ "${pid:-0}" = 0 ]; then
+    rt_via="nothing (the plant is not running)"
+    check rt-limit 1 "the plant is not running ($(prop trms-plant ActiveState)/$(prop trms-plant SubState))"
+    return
+  fi
   lim=$(ct awk '/^Max realtime priority/ {print $4 "/" $5}' "/proc/$pid/limits")
   fifo=$(loop_thread_rt "$pid")
   if [ "${lim%/*}" -ge "$want" ] 2>/dev/null && [ -n "$fifo" ]; then
@@ -464,6 +472,7 @@ check_rt() {
   uid=$(ct id -u trms)
   for u in $units; do
     pid=$(prop "$u" MainPID)
+    if [ "${pid:-0}" = 0 ]; then ok=1; detail+=" ${u#trms-}: not running;"; continue; fi
     fifo=$(loop_thread_rt "$pid")
     local puid
     puid=$(ct awk '/^Uid:/ {print $2}' "/proc/$pid/status")
@@ -572,11 +581,15 @@ report_times() {
   ct -t 20 journalctl -b -o json --no-pager >"$journal" 2>/dev/null
   ct -t 20 journalctl -b --no-pager -o short-precise >"$out/journal.txt" 2>/dev/null
   offset=$(mono_offset)
-  local first_tick_us u
-  first_tick_us=$(awk -v t0="$t0_ns" -v off="$offset" 'BEGIN { printf "%.0f", t0 / 1000 + off }')
+  local first_tick_us= u
+  [ -z "$t0_ns" ] || first_tick_us=$(awk -v t0="$t0_ns" -v off="$offset" 'BEGIN { printf "%.0f", t0 / 1000 + off }')
   local line="start->READY:"
   for u in $units; do line+=" ${u#trms-} $(ms "$t_start" "$(jev "$t_start" "$u" '^Started ')") ms"; done
-  check first-tick "$([ -n "$t0_ns" ] && echo 0 || echo 1)" "systemctl start -> first tick $(ms "$t_start" "$first_tick_us") ms ($line)"
+  if [ -n "$t0_ns" ]; then
+    check first-tick 0 "systemctl start -> first tick $(ms "$t_start" "$first_tick_us") ms ($line)"
+  else
+    check first-tick 1 "no first tick (no checkpoint was written; $line)"
+  fi
 
   # Each fault: signal -> systemd saw the death -> restarted and READY again (journal).
   local f u m died ready
@@ -614,7 +627,8 @@ report_stop() {
     [ "$t" -gt "$last" ] && last=$t
     [ -z "$(jev "${mark[stop]}" "$u" 'Failed with result|code=(killed|dumped)|status=[1-9]')" ] || { ok=1; detail+=" ${u#trms-} failed;"; }
   done
-  check stop-journal "$ok" "all four 'Deactivated successfully', none failed; stop -> last one down $(ms "${mark[stop]}" "$last") ms$detail"
+  [ "$last" = 0 ] && last=
+  check stop-journal "$ok" "all four 'Deactivated successfully', none failed; stop -> last one down $(ms "${mark[stop]}" "$last") ms${detail:+;$detail}"
 }
 
 # The plant's safe state after the controller and observer kills (plant.json of the last
