@@ -144,7 +144,10 @@ fn dry_run_changes_nothing() {
     assert!(ok, "{out}");
     assert!(out.contains("would run: install"), "{out}");
     // It changed nothing, so it must not say it did.
-    assert!(!out.contains("installed "), "dry run claims to install:\n{out}");
+    assert!(
+        !out.contains("installed "),
+        "dry run claims to install:\n{out}"
+    );
     assert!(!root.exists(), "dry run created {}", root.display());
     let (ok, out) = sh(Command::new(repo().join("deploy/install.sh")).arg("--bogus"));
     assert!(!ok && out.contains("unknown option --bogus"), "{out}");
