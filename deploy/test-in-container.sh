@@ -4,19 +4,20 @@
 # start-up, the running loop, restarts after SIGKILL, the watchdog, SCHED_FIFO as user trms,
 # a clean stop and the uninstall. One summary line per check; exit 1 if any check fails.
 #
-#   sudo deploy/test-in-container.sh                 # the checks (about 1-2 min on a cached root)
+#   sudo deploy/test-in-container.sh                 # the checks (25-40 s on a cached root)
 #   sudo deploy/test-in-container.sh --e2e 60        # then a 60 s stack run under systemd
-#                                                    # beside a 60 s `trms run` on the host
+#                                                    # beside 60 s `trms run`s on the host
 # Options:
 #   --bin-dir DIR    the five release binaries (default: target/release of this checkout;
 #                    build them first: cargo build --release --workspace --bins)
 #   --cache DIR      where the container's root is kept between runs (default
 #                    /var/tmp/trms-nspawn; the root is DIR/root-<codename>, built with
-#                    debootstrap from Debian's packages on first use, ~3-5 min)
+#                    debootstrap from Debian's packages on first use: 108 s measured)
 #   --rebuild-root   build the root again even if a cached one exists
-#   --e2e SECONDS    after the checks, one stabilize run of SECONDS under systemd and one
-#                    `trms run` of the same length on the host, end-to-end latency of both
-#   --rounds N       repeat that pair N times, alternating (default 1)
+#   --e2e SECONDS    after the checks, one stabilize run of SECONDS under systemd, then
+#                    `trms run`s of the same length on the host with the same stack.toml
+#                    (unpinned, and with the loop threads on CPU 1): end-to-end latency
+#   --rounds N       repeat those runs N times, alternating (default 1)
 #   --out DIR        evidence: journal, `systemctl show`, summaries (default
 #                    CACHE/runs/<UTC time>; the newest 10 runs are kept, CACHE/last-run
 #                    links to the newest)
@@ -25,7 +26,9 @@
 # missing ones with apt-get. Leaves nothing on the host: the container's mounts live in its
 # own mount namespace, its root is booted with --volatile=overlay (every change goes to a
 # tmpfs that disappears with it), it has its own /dev/shm, IPC and network namespaces, and a
-# trap powers it off (then kills it) whatever happens; the last line checks the host.
+# trap powers it off (then kills it) whatever happens; the last check looks at the host.
+# Where the units' LimitRTPRIO cannot take effect (no CAP_SYS_RESOURCE to hand on, as on the
+# team's VM) it says why (SKIP rt-limit) and goes on with deploy/systemd/rt-capability.conf.
 set -uo pipefail
 
 here=$(cd "$(dirname "$0")" && pwd)
@@ -123,7 +126,8 @@ build_root() {
   unmount_under "$tmp"
   rm -rf "$tmp" "$root"
   mkdir -p "$cache"
-  local t=$(date +%s)
+  local t
+  t=$(date +%s)
   echo "building the container root $root with debootstrap ($suite, minbase + systemd) ..."
   # The mirror is debootstrap's default unless TRMS_DEBOOTSTRAP_MIRROR names another.
   if ! timeout 1800 debootstrap --variant=minbase --include=systemd,systemd-sysv,dbus,procps \
@@ -208,8 +212,7 @@ shutdown_container() {
   [ -n "$nspawn_pid" ] || return 0
   if kill -0 "$nspawn_pid" 2>/dev/null; then
     [ -n "$leader" ] && ct -t 10 systemctl poweroff >/dev/null 2>&1
-    local i
-    for i in $(seq 1 150); do kill -0 "$nspawn_pid" 2>/dev/null || break; sleep 0.2; done
+    for _ in $(seq 1 150); do kill -0 "$nspawn_pid" 2>/dev/null || break; sleep 0.2; done
     if kill -0 "$nspawn_pid" 2>/dev/null; then
       echo "container did not power off within 30 s: killing it" >&2
       kill -KILL "$nspawn_pid" 2>/dev/null
@@ -326,7 +329,8 @@ mono_offset() {
 # The checks
 
 check_boot() {
-  local t=$(date +%s%N) ok=0
+  local t ok=0
+  t=$(date +%s%N)
   boot || ok=1
   local failed_units=
   [ "$ok" = 0 ] && failed_units=$(ct systemctl --failed --plain --no-legend | awk '{print $1}' | tr '\n' ' ')
@@ -581,7 +585,7 @@ report_times() {
   ct -t 20 journalctl -b -o json --no-pager >"$journal" 2>/dev/null
   ct -t 20 journalctl -b --no-pager -o short-precise >"$out/journal.txt" 2>/dev/null
   offset=$(mono_offset)
-  local first_tick_us= u
+  local first_tick_us="" u
   [ -z "$t0_ns" ] || first_tick_us=$(awk -v t0="$t0_ns" -v off="$offset" 'BEGIN { printf "%.0f", t0 / 1000 + off }')
   local line="start->READY:"
   for u in $units; do line+=" ${u#trms-} $(ms "$t_start" "$(jev "$t_start" "$u" '^Started ')") ms"; done
