@@ -662,7 +662,7 @@ report_plant() {
   local n dur
   n=$(jq '.episodes | length' "$pj")
   dur=$(jq '.loop_s | floor' "$pj")
-  check safe-state "$ok" "max_missed_commands $maxm;$detail max_detection_ticks $(jq .max_detection_ticks "$pj"); the last plant process had $n episodes in ${dur} s, the stop's included"
+  check safe-state "$ok" "max_missed_commands $maxm;$detail max_detection_ticks $(jq '.max_detection_ticks // .gate.max_detection' "$pj"); the last plant process had $n episodes in ${dur} s, the stop's included"
 
   local res nres restarts
   res=$(jq -c '.resumes' "$pj"); nres=$(jq '.resumes | length' "$pj")
@@ -679,7 +679,7 @@ report_plant() {
 # End-to-end latency: the stack under systemd beside `trms run` on the host, same length.
 
 e2e_line() { # e2e_line PLANT_JSON
-  jq -r '"e2e p50 \(.e2e_us.p50) us, p99 \(.e2e_us.p99) us, p99.9 \(.e2e_us.p999) us, max \(.e2e_us.max) us, deadline misses \(.e2e_us.deadline_misses) of \(.e2e_us.count), missing commands \(.missing_commands), wake p50/p99 \(.wake_late_us.p50)/\(.wake_late_us.p99) us, fifo \(.rt.fifo_priority)"' "$1"
+  jq -r '"e2e p50 \(.e2e_us.p50) us, p99 \(.e2e_us.p99) us, p99.9 \(.e2e_us.p999) us, max \(.e2e_us.max) us, deadline misses \(.e2e_us.deadline_misses) of \(.e2e_us.count), missing commands \(.missing_commands // .gate.missing), wake p50/p99 \(.wake_late_us.p50)/\(.wake_late_us.p99) us, fifo \(.rt.fifo_priority)"' "$1"
 }
 
 run_e2e() {
