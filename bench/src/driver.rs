@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
-use trms_contract::samples::{CommandV1, EstimateV1, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
 use trms_contract::stack::{StackConfig, Transport, Wait};
 use trms_contract::summary::{
     self, ControllerSummary, LatencySummary, ObserverSummary, PlantSummary, SummaryError,
@@ -401,8 +401,8 @@ fn gather(
         payload_bytes: spec.payload_bytes,
         message_bytes: [
             (Topic::Measurement, message_len::<MeasurementV1>(cfg)),
-            (Topic::Estimate, message_len::<EstimateV1>(cfg)),
-            (Topic::Command, message_len::<CommandV1>(cfg)),
+            (Topic::Estimate, message_len::<EstimateV2>(cfg)),
+            (Topic::Command, message_len::<CommandV2>(cfg)),
         ]
         .into(),
         extra_subscribers: spec.extra_subscribers,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;
 use thiserror::Error;
-use trms_contract::samples::{EstimateV1, MeasurementV1, Sample, Stamp};
+use trms_contract::samples::{EstimateV2, MeasurementV1, Sample, Stamp};
 use trms_contract::stack::{StackConfig, Transport, Wait};
 use trms_contract::summary::{self, LatencySummary, SummaryError};
 use trms_contract::topic::ServiceId;
@@ -145,7 +145,7 @@ fn sample<T: Sample>(seq: u64) -> T {
 pub fn pong(cfg: &StackConfig) -> Result<(), PingError> {
     let ports = Ports::open(cfg, Endpoint::Service(ServiceId::Observer))?;
     let mut rx = ports.subscriber::<MeasurementV1>(Wake::Polled, 16)?;
-    let mut tx = ports.publisher::<EstimateV1>()?;
+    let mut tx = ports.publisher::<EstimateV2>()?;
     ports.mark_ready()?;
     let mut lat = Latency::new(u64::MAX);
     let (mut received, mut corrupt) = (0u64, 0u64);
@@ -159,7 +159,7 @@ pub fn pong(cfg: &StackConfig) -> Result<(), PingError> {
                     lat.record(now.saturating_sub(m.stamp.published_ns));
                 }
                 received += 1;
-                tx.publish(&sample::<EstimateV1>(m.stamp.seq));
+                tx.publish(&sample::<EstimateV2>(m.stamp.seq));
                 give_up = now + STALL.as_nanos() as u64;
             }
             Some(Msg::Corrupt) => corrupt += 1,
@@ -180,7 +180,7 @@ pub fn pong(cfg: &StackConfig) -> Result<(), PingError> {
 /// end-of-run marker. Returns the pong-to-ping direction's histogram and the round trips.
 pub fn ping(cfg: &StackConfig, duration_s: f64) -> Result<(Latency, u64, u64), PingError> {
     let ports = Ports::open(cfg, Endpoint::Service(ServiceId::Controller))?;
-    let mut rx = ports.subscriber::<EstimateV1>(Wake::Polled, 16)?;
+    let mut rx = ports.subscriber::<EstimateV2>(Wake::Polled, 16)?;
     let mut tx: Box<dyn Publish<MeasurementV1>> = ports.publisher()?;
     // The pong side is up once its ports are (sockets: its ready mark; iceoryx2: a
     // subscriber of ours), bounded.

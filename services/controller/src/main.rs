@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::time::Duration;
-use trms_contract::samples::{CommandV1, EstimateV1, Stamp};
+use trms_contract::samples::{CommandV2, EstimateV2, Stamp};
 use trms_contract::summary::ControllerSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::control::LawKind;
@@ -43,17 +43,20 @@ fn run() -> i32 {
     let sc = Scenario::new(a.scenario, &model);
     let (_, mut ctl) = build_loop(&cfg.core, &sc, a.controller).or_exit(exit::CONFIG);
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Controller)).or_exit(exit::IPC);
-    let mut svc = StageService::<EstimateV1, CommandV1>::open(
+    let mut svc = StageService::<EstimateV2, CommandV2>::open(
         ports,
         ServiceId::Controller,
         Position::Estimate,
     )
     .or_exit(exit::IPC);
     let mut compute = Latency::new(cfg.stack.deadlines_us.controller * 1000);
+    // The first sample of this process starts the controller afresh, as a gap does.
+    let mut fresh = true;
     let code = svc.run(|e, after_gap, health| {
         if after_gap {
             ctl.restart();
         }
+        let restarted = std::mem::take(&mut fresh) || after_gap;
         let t0 = now_ns();
         let (r, c) = ctl.step(e.stamp.seq, &e.estimate());
         let dt = now_ns().saturating_sub(t0);
@@ -64,7 +67,7 @@ fn run() -> i32 {
             deadline_misses: compute.deadline_misses,
             missing: 0,
         });
-        CommandV1::new(Stamp::default(), &c, &r, dt)
+        CommandV2::new(Stamp::default(), &c, &r, dt, restarted)
     });
     let s = ControllerSummary {
         stage: svc.report(),

@@ -2,7 +2,7 @@
 //! every seq of every topic either received or counted missing, every tick either assembled
 //! or counted incomplete.
 
-use trms_contract::samples::{CommandV1, EstimateV1, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
 use trms_contract::summary::Seqs;
 use trms_core::sim::TickRecord;
 
@@ -15,8 +15,8 @@ const EMPTY: u64 = u64::MAX - 1;
 
 pub struct Assembler {
     meas: Vec<MeasurementV1>,
-    est: Vec<EstimateV1>,
-    cmds: Vec<CommandV1>,
+    est: Vec<EstimateV2>,
+    cmds: Vec<CommandV2>,
     next_row: u64,
     max_cmd: Option<u64>,
     pub measurement: Seqs,
@@ -35,9 +35,9 @@ impl Assembler {
     pub fn new(dt: f64) -> Self {
         let mut m = MeasurementV1::default();
         m.stamp.seq = EMPTY;
-        let mut e = EstimateV1::default();
+        let mut e = EstimateV2::default();
         e.stamp.seq = EMPTY;
-        let mut c = CommandV1::default();
+        let mut c = CommandV2::default();
         c.stamp.seq = EMPTY;
         Self {
             meas: vec![m; RING],
@@ -59,12 +59,12 @@ impl Assembler {
         self.meas[slot(m.stamp.seq)] = *m;
     }
 
-    pub fn estimate(&mut self, e: &EstimateV1) {
+    pub fn estimate(&mut self, e: &EstimateV2) {
         self.estimate.see(e.stamp.seq);
         self.est[slot(e.stamp.seq)] = *e;
     }
 
-    pub fn command(&mut self, c: &CommandV1) {
+    pub fn command(&mut self, c: &CommandV2) {
         let k = c.stamp.seq;
         if self.max_cmd.is_none() {
             // The first row of this segment is the first command's tick.
@@ -86,7 +86,7 @@ impl Assembler {
 
     /// Hands every tick that can be assembled now to `row` (with its command), in seq order.
     /// `draining`: nothing more will come, so an incomplete tick is counted at once.
-    pub fn assemble(&mut self, draining: bool, mut row: impl FnMut(&TickRecord, &CommandV1)) {
+    pub fn assemble(&mut self, draining: bool, mut row: impl FnMut(&TickRecord, &CommandV2)) {
         while let Some(maxc) = self.max_cmd {
             if self.next_row > maxc {
                 break;
@@ -122,12 +122,12 @@ impl Assembler {
 mod tests {
     use super::*;
 
-    fn at(k: u64) -> (MeasurementV1, EstimateV1, CommandV1) {
+    fn at(k: u64) -> (MeasurementV1, EstimateV2, CommandV2) {
         let mut m = MeasurementV1::default();
         m.stamp.seq = k;
-        let mut e = EstimateV1::default();
+        let mut e = EstimateV2::default();
         e.stamp.seq = k;
-        let mut c = CommandV1::default();
+        let mut c = CommandV2::default();
         c.stamp.seq = k;
         c.duty = [0.1, 0.2];
         (m, e, c)

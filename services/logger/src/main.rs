@@ -14,7 +14,7 @@ use assemble::Assembler;
 use outputs::{next_segment, Outputs};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use trms_contract::samples::{CommandV1, EstimateV1, HealthV1, MeasurementV1, Sample};
+use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV1, Sample};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::LoggerSummary;
 use trms_contract::topic::ServiceId;
@@ -46,8 +46,8 @@ fn main() {
 /// The logger's subscribers.
 struct Inputs {
     health: Box<dyn Subscribe<HealthV1>>,
-    command: Box<dyn Subscribe<CommandV1>>,
-    estimate: Box<dyn Subscribe<EstimateV1>>,
+    command: Box<dyn Subscribe<CommandV2>>,
+    estimate: Box<dyn Subscribe<EstimateV2>>,
     measurement: Box<dyn Subscribe<MeasurementV1>>,
 }
 

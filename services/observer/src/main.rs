@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::time::Duration;
-use trms_contract::samples::{CommandV1, EstimateV1, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Stamp};
 use trms_contract::summary::ObserverSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::observer::Observer;
@@ -41,9 +41,9 @@ fn run() -> i32 {
     // Commands before measurements: the plant starts once it sees the measurement
     // subscriber, and the observer must then already receive delta1 of every command.
     let mut cmds = ports
-        .subscriber::<CommandV1>(Wake::Polled, LOOP_BUFFER)
+        .subscriber::<CommandV2>(Wake::Polled, LOOP_BUFFER)
         .or_exit(exit::IPC);
-    let mut svc = StageService::<MeasurementV1, EstimateV1>::open(
+    let mut svc = StageService::<MeasurementV1, EstimateV2>::open(
         ports,
         ServiceId::Observer,
         Position::Measurement,
@@ -55,11 +55,14 @@ fn run() -> i32 {
         Latency::new(d.levant * 1000),
     );
     let mut without_cmd = 0u64;
-    let mut last_cmd: Option<CommandV1> = None;
+    let mut last_cmd: Option<CommandV2> = None;
+    // The first sample of this process starts the observer afresh, as a gap does.
+    let mut fresh = true;
     let code = svc.run(|m, after_gap, health| {
         if after_gap {
             obs.restart();
         }
+        let restarted = std::mem::take(&mut fresh) || after_gap;
         while let Ok(Some(c)) = cmds.try_receive() {
             if let Msg::Whole(c) = c {
                 if last_cmd.is_none_or(|l| c.stamp.seq > l.stamp.seq) {
@@ -85,7 +88,7 @@ fn run() -> i32 {
             deadline_misses: compute.deadline_misses,
             missing: without_cmd,
         });
-        EstimateV1::new(Stamp::default(), &e, dt, levant_ns)
+        EstimateV2::new(Stamp::default(), &e, dt, levant_ns, prev, restarted)
     });
     let s = ObserverSummary {
         stage: svc.report(),

@@ -19,7 +19,7 @@ use rig::SimRig;
 use std::path::PathBuf;
 use std::time::Duration;
 use ticks::{Life, PlantLoop, Schedule, Stats};
-use trms_contract::samples::{CommandV1, MeasurementV1};
+use trms_contract::samples::{CommandV2, MeasurementV1};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::PlantSummary;
 use trms_contract::topic::ServiceId;
@@ -125,7 +125,7 @@ fn run() -> i32 {
     hb.ready("ports up, waiting for the loop to be wired");
     let wait = Duration::from_millis(cfg.stack.wait_for_peers_ms);
     let wired =
-        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV1>();
+        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV2>();
     if !ports.await_peers(wait, wired, || hb.alive()) && !wait.is_zero() {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }

@@ -12,7 +12,7 @@
 
 use crate::checkpoint::{self, Counters};
 use crate::rig::Rig;
-use trms_contract::samples::{CommandV1, MeasurementV1, Sample, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV1, Sample, Stamp};
 use trms_contract::stack::Mode;
 use trms_contract::summary::Episode;
 use trms_core::gate::{Gate, GateEvent, Offer};
@@ -90,7 +90,7 @@ pub struct PlantLoop<R: Rig> {
     pub gate: Gate,
     pub rig: R,
     pub tx: Box<dyn Publish<MeasurementV1>>,
-    pub rx: Box<dyn Subscribe<CommandV1>>,
+    pub rx: Box<dyn Subscribe<CommandV2>>,
     pub tick_wait: Waiter,
     pub command_wait: Waiter,
     pub schedule: Schedule,
@@ -109,7 +109,7 @@ fn nan_state() -> RateState {
 }
 
 /// Offers one arrived command to the gate; true once the wanted one is taken.
-fn offer(gate: &mut Gate, stats: &mut Stats, prev_sched: u64, m: Msg<CommandV1>) -> bool {
+fn offer(gate: &mut Gate, stats: &mut Stats, prev_sched: u64, m: Msg<CommandV2>) -> bool {
     match m {
         Msg::Whole(c) => {
             if gate.offer(c.stamp.seq, c.duty()) == Offer::Taken {

@@ -6,6 +6,7 @@
 mod cmd;
 mod faults;
 mod plot;
+mod replay;
 mod report;
 mod stack;
 
@@ -35,6 +36,9 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
     /// Read a run's binary sample log (samples.bin), also after a crash.
     Log(cmd::log::LogArgs),
+    /// Re-run the observer and controller over a recorded run: bit-identical check, or a
+    /// what-if with another configuration or law.
+    Replay(cmd::replay::ReplayArgs),
     /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
     Tables(cmd::tables::TablesArgs),
     /// Tune a controller's gains on the configured model (coordinate search).
@@ -80,6 +84,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => cmd::sim::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Log(a) => cmd::log::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),

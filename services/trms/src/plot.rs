@@ -341,3 +341,39 @@ pub fn latency(path: &Path, title: &str, series: &[Curve]) -> anyhow::Result<()>
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
+
+/// A replay's commands beside the recorded ones: duty per axis, recorded dashed.
+pub fn replay(path: &Path, title: &str, rows: &[crate::replay::ReplayRow]) -> anyhow::Result<()> {
+    type Get = fn(&crate::replay::ReplayRow) -> f64;
+    let pts = |f: Get| {
+        decimate(rows, 5000)
+            .map(|r| (r.t, 100.0 * f(&r)))
+            .collect::<Vec<_>>()
+    };
+    let panel = |name: &str, rec: Get, rep: Get| Panel {
+        y_label: format!("{name} [%]"),
+        series: vec![
+            Series {
+                name: "recorded".into(),
+                points: pts(rec),
+                color: REF,
+                dashed: true,
+            },
+            Series {
+                name: "replayed".into(),
+                points: pts(rep),
+                color: ACT,
+                dashed: false,
+            },
+        ],
+    };
+    panels(
+        path,
+        &format!("{title}: replayed commands beside the recorded ones"),
+        "t [s]",
+        &[
+            panel("tail rotor U_h", |r| r.recorded_u_h, |r| r.replayed_u_h),
+            panel("main rotor U_v", |r| r.recorded_u_v, |r| r.replayed_u_v),
+        ],
+    )
+}

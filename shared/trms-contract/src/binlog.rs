@@ -9,7 +9,7 @@
 //!
 //! The reader streams (a log of an hour-long run is gigabytes): memory stays at one buffer.
 
-use crate::samples::{CommandV1, EstimateV1, MeasurementV1, Sample};
+use crate::samples::{CommandV2, EstimateV2, MeasurementV1, Sample};
 use crate::topic::Topic;
 use std::io::{self, Read, Write};
 use thiserror::Error;
@@ -25,8 +25,8 @@ const FRAME_OVERHEAD: usize = 4 + 1 + 2 + 4;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Frame {
     Measurement(MeasurementV1),
-    Estimate(EstimateV1),
-    Command(CommandV1),
+    Estimate(EstimateV2),
+    Command(CommandV2),
 }
 
 impl Frame {
@@ -59,8 +59,8 @@ fn kind_of(t: Topic) -> Option<u8> {
 fn sample_len(kind: u8) -> Option<usize> {
     match kind {
         1 => Some(std::mem::size_of::<MeasurementV1>()),
-        2 => Some(std::mem::size_of::<EstimateV1>()),
-        3 => Some(std::mem::size_of::<CommandV1>()),
+        2 => Some(std::mem::size_of::<EstimateV2>()),
+        3 => Some(std::mem::size_of::<CommandV2>()),
         _ => None,
     }
 }
@@ -275,7 +275,7 @@ mod tests {
             .unwrap();
             write_sample(
                 &mut buf,
-                &CommandV1 {
+                &CommandV2 {
                     stamp,
                     duty: [0.1, 0.2],
                     ..Default::default()

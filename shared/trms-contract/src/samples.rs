@@ -115,11 +115,20 @@ impl MeasurementV1 {
     }
 }
 
-/// What the observer concludes from measurement k.
+/// Bit of [`EstimateV2::flags`] and [`CommandV2::flags`]: the step functions started afresh at
+/// this sample (the first sample of a process, or the first after a gap upstream).
+pub const FLAG_RESTARTED: u64 = 1;
+/// Bit of [`CommandV2::flags`]: computed by the stack's controller (not by another publisher
+/// on the command topic, such as `trms inject rogue-command`).
+pub const FLAG_CONTROLLER: u64 = 2;
+
+/// What the observer concludes from measurement k. It carries the inputs of its step beside
+/// the measurement (delta1 of command k-1, whether the observer started afresh), so that a
+/// replay of the log reproduces it exactly.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("trms::EstimateV1")]
-pub struct EstimateV1 {
+#[type_name("trms::EstimateV2")]
+pub struct EstimateV2 {
     pub stamp: Stamp,
     pub angle: [f64; 2],
     pub rate: [f64; 2],
@@ -130,14 +139,20 @@ pub struct EstimateV1 {
     /// Compute time of the whole observer step and of its Levant differentiators, ns.
     pub observer_compute_ns: u64,
     pub levant_compute_ns: u64,
+    /// The delta1 of command k-1 the step used (NaN: none had arrived).
+    pub delta1_in: [f64; 2],
+    /// [`FLAG_RESTARTED`].
+    pub flags: u64,
 }
 
-impl EstimateV1 {
+impl EstimateV2 {
     pub fn new(
         stamp: Stamp,
         e: &Estimate,
         observer_compute_ns: u64,
         levant_compute_ns: u64,
+        delta1_in: Option<Axes<f64>>,
+        restarted: bool,
     ) -> Self {
         Self {
             stamp,
@@ -149,7 +164,17 @@ impl EstimateV1 {
             reaction: a(e.reaction),
             observer_compute_ns,
             levant_compute_ns,
+            delta1_in: a(delta1_in.unwrap_or(Axes::splat(f64::NAN))),
+            flags: if restarted { FLAG_RESTARTED } else { 0 },
         }
+    }
+    /// The delta1 input of this step (None: the observer had no command k-1).
+    pub fn delta1_input(&self) -> Option<Axes<f64>> {
+        let d = x(self.delta1_in);
+        d.is_finite().then_some(d)
+    }
+    pub fn restarted(&self) -> bool {
+        self.flags & FLAG_RESTARTED != 0
     }
     pub fn estimate(&self) -> Estimate {
         Estimate {
@@ -166,8 +191,8 @@ impl EstimateV1 {
 /// The controller's command k (applied at tick k+1).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("trms::CommandV1")]
-pub struct CommandV1 {
+#[type_name("trms::CommandV2")]
+pub struct CommandV2 {
     pub stamp: Stamp,
     pub duty: [f64; 2],
     pub delta1: [f64; 2],
@@ -177,10 +202,18 @@ pub struct CommandV1 {
     pub ref_vel: [f64; 2],
     pub ref_acc: [f64; 2],
     pub controller_compute_ns: u64,
+    /// [`FLAG_RESTARTED`].
+    pub flags: u64,
 }
 
-impl CommandV1 {
-    pub fn new(stamp: Stamp, c: &Command, r: &RefSample, controller_compute_ns: u64) -> Self {
+impl CommandV2 {
+    pub fn new(
+        stamp: Stamp,
+        c: &Command,
+        r: &RefSample,
+        controller_compute_ns: u64,
+        restarted: bool,
+    ) -> Self {
         Self {
             stamp,
             duty: a(c.duty),
@@ -191,7 +224,15 @@ impl CommandV1 {
             ref_vel: a(r.vel),
             ref_acc: a(r.acc),
             controller_compute_ns,
+            flags: FLAG_CONTROLLER | if restarted { FLAG_RESTARTED } else { 0 },
         }
+    }
+    pub fn restarted(&self) -> bool {
+        self.flags & FLAG_RESTARTED != 0
+    }
+    /// Whether the stack's controller computed this command.
+    pub fn from_controller(&self) -> bool {
+        self.flags & FLAG_CONTROLLER != 0
     }
     pub fn command(&self) -> Command {
         Command {
@@ -256,8 +297,8 @@ macro_rules! sample {
     };
 }
 sample!(MeasurementV1, Topic::Measurement);
-sample!(EstimateV1, Topic::Estimate);
-sample!(CommandV1, Topic::Command);
+sample!(EstimateV2, Topic::Estimate);
+sample!(CommandV2, Topic::Command);
 sample!(HealthV1, Topic::Health);
 
 /// Compile-time guarantees that the samples stay small, fixed-size data (a few cache lines;
@@ -265,8 +306,8 @@ sample!(HealthV1, Topic::Health);
 const _: () = {
     assert!(std::mem::size_of::<Stamp>() == 24);
     assert!(std::mem::size_of::<MeasurementV1>() == 24 + 12 * 8 + 8);
-    assert!(std::mem::size_of::<EstimateV1>() == 24 + 12 * 8 + 16);
-    assert!(std::mem::size_of::<CommandV1>() == 24 + 14 * 8 + 8);
+    assert!(std::mem::size_of::<EstimateV2>() == 24 + 12 * 8 + 16 + 16 + 8);
+    assert!(std::mem::size_of::<CommandV2>() == 24 + 14 * 8 + 8 + 8);
     assert!(std::mem::size_of::<HealthV1>() == 24 + 8 + 4 * 8);
 };
 
@@ -276,7 +317,7 @@ mod tests {
 
     #[test]
     fn the_end_marker_carries_only_its_stamp() {
-        let e = CommandV1::end_of_run(5, 7);
+        let e = CommandV2::end_of_run(5, 7);
         assert!(e.stamp().is_end_of_run());
         assert_eq!((e.stamp.scheduled_ns, e.stamp.published_ns), (5, 7));
         assert_eq!(e.duty, [0.0; 2]);

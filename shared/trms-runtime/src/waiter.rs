@@ -326,13 +326,13 @@ mod tests {
 
     /// A scripted input: messages that become available at given times.
     struct Script(Vec<(u64, u64)>);
-    impl Subscribe<trms_contract::CommandV1> for Script {
-        fn try_receive(&mut self) -> Result<Option<Msg<trms_contract::CommandV1>>, TransportError> {
+    impl Subscribe<trms_contract::CommandV2> for Script {
+        fn try_receive(&mut self) -> Result<Option<Msg<trms_contract::CommandV2>>, TransportError> {
             let now = now_ns();
             match self.0.first() {
                 Some(&(at, seq)) if at <= now => {
                     self.0.remove(0);
-                    let mut c = trms_contract::CommandV1::default();
+                    let mut c = trms_contract::CommandV2::default();
                     c.stamp.seq = seq;
                     Ok(Some(Msg::Whole(c)))
                 }
@@ -342,7 +342,7 @@ mod tests {
         fn receive_blocking(
             &mut self,
             timeout: Duration,
-        ) -> Result<Option<Msg<trms_contract::CommandV1>>, TransportError> {
+        ) -> Result<Option<Msg<trms_contract::CommandV2>>, TransportError> {
             std::thread::sleep(timeout.min(Duration::from_micros(200)));
             self.try_receive()
         }

@@ -14,7 +14,7 @@ use nix::unistd::Pid;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use trms_contract::run::{Pids, PIDS_FILE, STACK_FILE};
-use trms_contract::samples::{CommandV1, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::read_json;
 use trms_contract::topic::ServiceId;
@@ -75,13 +75,13 @@ pub enum Rogue {
 }
 
 impl Rogue {
-    fn command(self, k: u64) -> CommandV1 {
+    fn command(self, k: u64) -> CommandV2 {
         let (seq, duty) = match self {
             Rogue::Nan => (k, [f64::NAN, 0.5]),
             Rogue::OutOfRange => (k, [0.1, 7.0]),
             Rogue::Stale => (k.saturating_sub(5), [0.3, 0.9]),
         };
-        CommandV1 {
+        CommandV2 {
             stamp: Stamp {
                 seq,
                 ..Default::default()
@@ -149,7 +149,7 @@ fn rogue(kind: Rogue, count: u64, run: &Path) -> anyhow::Result<()> {
     let cfg = StackConfig::load(&run.join(STACK_FILE))?;
     let ports = Ports::open(&cfg, Endpoint::Tool("rogue"))?;
     let mut meas = ports.subscriber::<MeasurementV1>(Wake::Woken, 16)?;
-    let mut cmds = ports.publisher::<CommandV1>()?;
+    let mut cmds = ports.publisher::<CommandV2>()?;
     let mut sent = 0;
     let give_up = now_ns() + 30_000_000_000;
     while sent < count && now_ns() < give_up {

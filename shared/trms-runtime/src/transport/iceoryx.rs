@@ -69,6 +69,10 @@ impl Ice {
         let ice = cfg
             .iceoryx()
             .map_err(|x| TransportError::Setup(x.to_string()))?;
+        // iceoryx2 warns (with a page of debug output) about every dead node it cleans up,
+        // which a stack that restarts its services does routinely: errors only, unless
+        // IOX2_LOG_LEVEL asks for more.
+        set_log_level_from_env_or(LogLevel::Error);
         Ok(Self {
             node: node(&ice, name)?,
         })

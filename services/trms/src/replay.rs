@@ -1,0 +1,277 @@
+//! Replay of a recorded run: the observer and the controller re-run in-process over the
+//! measurements of the run's sample log, fed exactly what the stack fed them.
+//!
+//! The log holds what each stage saw and did: the observer stepped on measurement k exactly
+//! when its estimate k is in the log, with the delta1 input and the restart flag the estimate
+//! records; the controller stepped on estimate k exactly when a command k of the controller is
+//! in the log (with its restart flag). So with the run's own configuration every recomputed
+//! command is bit for bit a recorded one, and the first one that is not names a tick where
+//! the code or its inputs differ. With another configuration or law it is a what-if: the new
+//! commands beside the recorded ones.
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+use trms_contract::binlog::{self, Frame, LogError, ReadReport};
+use trms_contract::run::segment_file;
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
+use trms_core::control::Controller;
+use trms_core::observer::{Estimate, Observer};
+use trms_core::Axes;
+
+/// Every sample of a run's log, by seq (all segments).
+#[derive(Default)]
+pub struct Log {
+    pub meas: BTreeMap<u64, MeasurementV1>,
+    pub est: BTreeMap<u64, EstimateV2>,
+    /// The controller's command of each tick (other publishers' commands are set aside).
+    pub cmd: BTreeMap<u64, CommandV2>,
+    pub foreign_commands: u64,
+    pub segments: u32,
+    pub read: ReadReport,
+}
+
+/// Reads `samples.bin`, `samples.1.bin`, ... of a run directory. No segment at all, or a
+/// file that is not a sample log, is an error; damaged frames are skipped and counted.
+pub fn load(dir: &Path) -> anyhow::Result<Log> {
+    use anyhow::Context;
+    let mut log = Log::default();
+    for n in 0.. {
+        let p = dir.join(segment_file("samples.bin", n));
+        if !p.exists() {
+            break;
+        }
+        let f = std::fs::File::open(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        let rep = binlog::read_all(std::io::BufReader::new(f), |fr| log.add(fr))
+            .map_err(|e: LogError| anyhow::anyhow!("{}: {e}", p.display()))?;
+        log.segments += 1;
+        log.read.frames += rep.frames;
+        log.read.corrupt += rep.corrupt;
+        log.read.skipped_bytes += rep.skipped_bytes;
+        log.read.truncated_tail_bytes += rep.truncated_tail_bytes;
+    }
+    if log.segments == 0 {
+        anyhow::bail!(
+            "no sample log in {} (samples.bin): is it a run directory?",
+            dir.display()
+        );
+    }
+    Ok(log)
+}
+
+impl Log {
+    fn add(&mut self, f: Frame) {
+        match f {
+            Frame::Measurement(m) if !m.stamp.is_end_of_run() => {
+                self.meas.insert(m.stamp.seq, m);
+            }
+            Frame::Estimate(e) if !e.stamp.is_end_of_run() => {
+                self.est.insert(e.stamp.seq, e);
+            }
+            Frame::Command(c) if !c.stamp.is_end_of_run() => {
+                if c.from_controller() {
+                    self.cmd.insert(c.stamp.seq, c);
+                } else {
+                    self.foreign_commands += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The first recomputed value that is not the recorded one.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Divergence {
+    pub tick: u64,
+    /// `estimate` or `command`.
+    pub stage: &'static str,
+    pub field: &'static str,
+    pub recorded: [f64; 2],
+    pub replayed: [f64; 2],
+    pub why: String,
+}
+
+/// One tick of the replay, for the what-if CSV and plots.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ReplayRow {
+    pub seq: u64,
+    pub t: f64,
+    pub ref_h: f64,
+    pub ref_v: f64,
+    pub a_h: f64,
+    pub a_v: f64,
+    pub recorded_u_h: f64,
+    pub recorded_u_v: f64,
+    pub replayed_u_h: f64,
+    pub replayed_u_v: f64,
+    pub recorded_delta1_h: f64,
+    pub recorded_delta1_v: f64,
+    pub replayed_delta1_h: f64,
+    pub replayed_delta1_v: f64,
+}
+
+#[derive(Debug, Default)]
+pub struct Outcome {
+    /// Measurements in the log.
+    pub ticks: u64,
+    pub estimates_compared: u64,
+    pub commands_compared: u64,
+    pub first_divergence: Option<Divergence>,
+    pub rows: Vec<ReplayRow>,
+    /// Ticks skipped because the log lacks what the stage had (e.g. a logger outage).
+    pub unreplayable: u64,
+}
+
+fn a(x: Axes<f64>) -> [f64; 2] {
+    [x.h, x.v]
+}
+
+/// Bit for bit (NaN equal to NaN of the same bits).
+fn same(x: [f64; 2], y: [f64; 2]) -> bool {
+    x[0].to_bits() == y[0].to_bits() && x[1].to_bits() == y[1].to_bits()
+}
+
+fn compare_estimate(e: &Estimate, r: &EstimateV2) -> Option<(&'static str, [f64; 2], [f64; 2])> {
+    [
+        ("angle", a(e.angle), r.angle),
+        ("rate", a(e.rate), r.rate),
+        ("rotor", a(e.rotor), r.rotor),
+        ("disturbance", a(e.disturbance), r.disturbance),
+        ("smdo_s", a(e.smdo_s), r.smdo_s),
+        ("reaction", a(e.reaction), r.reaction),
+    ]
+    .into_iter()
+    .find(|(_, x, y)| !same(*x, *y))
+    .map(|(f, x, y)| (f, y, x))
+}
+
+fn compare_command(
+    c: &trms_core::control::Command,
+    rf: &trms_core::reference::RefSample,
+    r: &CommandV2,
+) -> Option<(&'static str, [f64; 2], [f64; 2])> {
+    [
+        ("duty", a(c.duty), r.duty),
+        ("delta1", a(c.delta1), r.delta1),
+        ("surface", a(c.surface), r.surface),
+        ("ref_pos", a(rf.pos), r.ref_pos),
+        ("ref_vel", a(rf.vel), r.ref_vel),
+    ]
+    .into_iter()
+    .find(|(_, x, y)| !same(*x, *y))
+    .map(|(f, x, y)| (f, y, x))
+}
+
+/// Replays the log through `obs` and `ctl`. `what_if`: the step functions are not the run's
+/// own, so the delta1 the observer gets is the replayed controller's, not the recorded one.
+pub fn replay(
+    log: &Log,
+    mut obs: Observer,
+    mut ctl: Controller,
+    dt: f64,
+    what_if: bool,
+) -> Outcome {
+    let mut out = Outcome {
+        ticks: log.meas.len() as u64,
+        ..Default::default()
+    };
+    let diverge = |out: &mut Outcome, d: Divergence| {
+        if out.first_divergence.is_none() {
+            out.first_divergence = Some(d);
+        }
+    };
+    // The observer's state is known until a step it made on input the log lacks.
+    let mut obs_known = true;
+    let mut prev_cmd: Option<trms_core::control::Command> = None;
+    let mut prev_seq: Option<u64> = None;
+    for (&k, rec_e) in &log.est {
+        let Some(m) = log.meas.get(&k) else {
+            // The observer stepped on a measurement the log does not hold.
+            out.unreplayable += 1;
+            obs_known = false;
+            continue;
+        };
+        if rec_e.restarted() {
+            obs.restart();
+            obs_known = true;
+        }
+        let delta1 = if what_if {
+            prev_cmd
+                .filter(|_| prev_seq == Some(k.wrapping_sub(1)))
+                .map(|c| c.delta1)
+        } else {
+            rec_e.delta1_input()
+        };
+        let e = obs.step(&m.measurement(), delta1);
+        if obs_known && !what_if {
+            out.estimates_compared += 1;
+            if let Some((field, recorded, replayed)) = compare_estimate(&e, rec_e) {
+                let why =
+                    "the observer computed another value from the same measurement and delta1"
+                        .into();
+                diverge(
+                    &mut out,
+                    Divergence {
+                        tick: k,
+                        stage: "estimate",
+                        field,
+                        recorded,
+                        replayed,
+                        why,
+                    },
+                );
+            }
+        }
+        let Some(rec_c) = log.cmd.get(&k) else {
+            continue; // The controller did not step on this estimate (dead, stopped, or lost).
+        };
+        if rec_c.restarted() {
+            ctl.restart();
+        }
+        // The run's own replay feeds the controller the recorded estimate (what it got);
+        // a what-if feeds it the replayed one.
+        let est = if what_if { e } else { rec_e.estimate() };
+        let (r, c) = ctl.step(k, &est);
+        prev_cmd = Some(c);
+        prev_seq = Some(k);
+        out.commands_compared += 1;
+        if let Some((field, recorded, replayed)) = compare_command(&c, &r, rec_c) {
+            let why = if what_if {
+                "a what-if: another configuration or law".to_string()
+            } else if !obs_known {
+                "the log lacks a measurement the observer had before this tick".to_string()
+            } else {
+                "the controller computed another value from the same estimate".to_string()
+            };
+            diverge(
+                &mut out,
+                Divergence {
+                    tick: k,
+                    stage: "command",
+                    field,
+                    recorded,
+                    replayed,
+                    why,
+                },
+            );
+        }
+        out.rows.push(ReplayRow {
+            seq: k,
+            t: k as f64 * dt,
+            ref_h: rec_c.ref_raw[0],
+            ref_v: rec_c.ref_raw[1],
+            a_h: m.angle[0],
+            a_v: m.angle[1],
+            recorded_u_h: rec_c.duty[0],
+            recorded_u_v: rec_c.duty[1],
+            replayed_u_h: c.duty.h,
+            replayed_u_v: c.duty.v,
+            recorded_delta1_h: rec_c.delta1[0],
+            recorded_delta1_v: rec_c.delta1[1],
+            replayed_delta1_h: c.delta1.h,
+            replayed_delta1_v: c.delta1.v,
+        });
+    }
+    out
+}
