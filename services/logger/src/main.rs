@@ -159,8 +159,15 @@ fn log_until_end(
 ) -> Result<i32, TransportError> {
     let mut ended = false;
     let mut last_input = now_ns();
+    let mut polls = 0u64;
     while !stopped(stop) {
         std::thread::sleep(POLL);
+        polls += 1;
+        if polls.is_multiple_of(100) {
+            // Once a second the files catch up, so health.csv and the trajectory are never
+            // more than a second behind for someone reading them live.
+            out.flush();
+        }
         hb.progress();
         let (m_any, m_end) = drain(&mut *inputs.measurement, |m| {
             asm.measurement(m);

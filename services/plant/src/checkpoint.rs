@@ -20,7 +20,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 pub use trms_contract::summary::Resumed;
-use trms_core::gate::GateCounters;
+use trms_contract::summary::Episode;
+use trms_core::gate::{GateCounters, SafeCause};
 use trms_core::model::RateState;
 use trms_core::Axes;
 
@@ -52,6 +53,9 @@ pub struct Checkpoint {
     pub captured_ns: u64,
     /// Every restart of this run so far.
     pub resumes: Vec<Resumed>,
+    /// Every safe-state episode of this run so far (all processes).
+    #[serde(default)]
+    pub episodes: Vec<Episode>,
 }
 
 impl Checkpoint {
@@ -78,12 +82,37 @@ pub fn load(log_dir: &str, instance: &str, period_ns: u64, now_ns: u64) -> Optio
 
 const N: usize = 6 + 8 + 2;
 
-/// Seqlock: the loop is the only writer; the checkpoint thread retries a torn read.
+/// Episode changes the checkpoint thread may lag behind by (it drains every [`EVERY`]).
+const EVENTS: usize = 256;
+
+/// Seqlock: the loop is the only writer; the checkpoint thread retries a torn read. The
+/// episode ring is single-producer (the loop), single-consumer (the thread).
 #[derive(Default)]
 struct Shared {
     seq: AtomicU64,
     vals: [AtomicU64; N],
     stop: AtomicBool,
+    events: Vec<[AtomicU64; 6]>,
+    head: AtomicU64,
+    dropped: AtomicU64,
+}
+
+fn cause_code(c: SafeCause) -> u64 {
+    match c {
+        SafeCause::Commands => 0,
+        SafeCause::SensorRead => 1,
+        SafeCause::ActuatorWrite => 2,
+        SafeCause::Restart => 3,
+    }
+}
+
+fn cause_of(x: u64) -> SafeCause {
+    match x {
+        1 => SafeCause::SensorRead,
+        2 => SafeCause::ActuatorWrite,
+        3 => SafeCause::Restart,
+        _ => SafeCause::Commands,
+    }
 }
 
 /// The loop's side: [`Writer::publish`] costs a few dozen relaxed stores.
@@ -102,13 +131,23 @@ impl Writer {
         t0_ns: u64,
         period_ns: u64,
         resumes: Vec<Resumed>,
+        episodes: Vec<Episode>,
     ) -> Self {
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(Shared {
+            events: (0..EVENTS).map(|_| Default::default()).collect(),
+            ..Default::default()
+        });
         let file = path(log_dir);
         let (s, f, inst) = (shared.clone(), file.clone(), instance.to_string());
+        let run = RunStatic {
+            instance: inst,
+            t0_ns,
+            period_ns,
+            resumes,
+        };
         let thread = std::thread::Builder::new()
             .name("checkpoint".into())
-            .spawn(move || persist(&s, &f, &inst, t0_ns, period_ns, &resumes))
+            .spawn(move || persist(&s, &f, &run, episodes))
             .ok();
         Self {
             shared,
@@ -144,6 +183,28 @@ impl Writer {
             slot.store(x, Ordering::Relaxed);
         }
         s.seq.store(q + 2, Ordering::Release);
+    }
+
+    /// Episode `index` of the run (counting from the run's first) is now `e`: a few relaxed
+    /// stores into the ring; a full ring (the thread stalled) drops the change and counts it.
+    #[inline]
+    pub fn episode(&self, index: usize, e: &Episode) {
+        let s = &self.shared;
+        let h = s.head.load(Ordering::Relaxed);
+        let slot = &s.events[(h % EVENTS as u64) as usize];
+        let w = [
+            index as u64,
+            e.last_valid_tick,
+            e.entry_tick,
+            u64::from(e.detection_ticks),
+            e.exit_tick.unwrap_or(u64::MAX),
+            cause_code(e.cause),
+        ];
+        for (a, v) in slot.iter().zip(w) {
+            a.store(v, Ordering::Relaxed);
+        }
+        // Release: the thread that sees the new head sees the slot.
+        s.head.store(h + 1, Ordering::Release);
     }
 
     /// A clean end: the next start is a fresh run, not a resume.
@@ -185,18 +246,53 @@ fn read(s: &Shared) -> Option<[u64; N]> {
     None
 }
 
-fn persist(
-    s: &Shared,
-    file: &Path,
-    instance: &str,
+/// What does not change during a plant process's life.
+struct RunStatic {
+    instance: String,
     t0_ns: u64,
     period_ns: u64,
-    resumes: &[Resumed],
-) {
+    resumes: Vec<Resumed>,
+}
+
+/// Takes the episode changes the loop pushed since `tail` into `episodes`.
+fn drain_events(s: &Shared, tail: &mut u64, episodes: &mut Vec<Episode>) {
+    let head = s.head.load(Ordering::Acquire);
+    if head - *tail > EVENTS as u64 {
+        // Overrun: the oldest changes were overwritten (a later change of the same episode
+        // repairs it; a lost entry stays lost, and counted).
+        s.dropped
+            .fetch_add(head - *tail - EVENTS as u64, Ordering::Relaxed);
+        *tail = head - EVENTS as u64;
+    }
+    while *tail < head {
+        let w: Vec<u64> = s.events[(*tail % EVENTS as u64) as usize]
+            .iter()
+            .map(|a| a.load(Ordering::Relaxed))
+            .collect();
+        let e = Episode {
+            last_valid_tick: w[1],
+            entry_tick: w[2],
+            detection_ticks: w[3] as u32,
+            exit_tick: (w[4] != u64::MAX).then_some(w[4]),
+            cause: cause_of(w[5]),
+        };
+        let i = w[0] as usize;
+        if i < episodes.len() {
+            episodes[i] = e;
+        } else if i == episodes.len() {
+            episodes.push(e);
+        }
+        *tail += 1;
+    }
+}
+
+fn persist(s: &Shared, file: &Path, run: &RunStatic, mut episodes: Vec<Episode>) {
     let tmp = file.with_extension("json.tmp");
     let mut last_seq = 0;
+    let mut tail = 0u64;
     while !s.stop.load(Ordering::Relaxed) {
         std::thread::sleep(EVERY);
+        drain_events(s, &mut tail, &mut episodes);
         let q = s.seq.load(Ordering::Acquire);
         if q == last_seq {
             continue;
@@ -205,9 +301,9 @@ fn persist(
         last_seq = q;
         let f = |i: usize| f64::from_bits(v[i]);
         let c = Checkpoint {
-            instance: instance.to_string(),
-            t0_ns,
-            period_ns,
+            instance: run.instance.clone(),
+            t0_ns: run.t0_ns,
+            period_ns: run.period_ns,
             angle: [f(0), f(1)],
             rate: [f(2), f(3)],
             rotor: [f(4), f(5)],
@@ -225,7 +321,8 @@ fn persist(
             },
             next_k: v[14],
             captured_ns: v[15],
-            resumes: resumes.to_vec(),
+            resumes: run.resumes.clone(),
+            episodes: episodes.clone(),
         };
         // Write then rename: a crash mid-write never leaves a torn checkpoint.
         if let Ok(text) = serde_json::to_vec(&c) {
@@ -249,7 +346,17 @@ mod tests {
             from_tick: 5,
             at_tick: 60,
         }];
-        let w = Writer::start(d, "inst", 1000, 1_000_000, r.clone());
+        let w = Writer::start(d, "inst", 1000, 1_000_000, r.clone(), Vec::new());
+        let e = Episode {
+            last_valid_tick: 10,
+            entry_tick: 13,
+            detection_ticks: 3,
+            exit_tick: None,
+            cause: SafeCause::Commands,
+        };
+        w.episode(0, &e);
+        w.episode(0, &Episode { exit_tick: Some(20), ..e });
+        w.episode(1, &Episode { cause: SafeCause::SensorRead, ..e });
         let x = RateState {
             angle: Axes::new(0.5, -0.25),
             rate: Axes::new(0.1, 0.2),
@@ -269,6 +376,9 @@ mod tests {
         assert_eq!(back.state(), x);
         assert_eq!(back.counters, c);
         assert_eq!(back.resumes, r);
+        assert_eq!(back.episodes.len(), 2);
+        assert_eq!(back.episodes[0].exit_tick, Some(20), "the later change wins");
+        assert_eq!(back.episodes[1].cause, SafeCause::SensorRead);
         assert!(
             load(d, "other", 1_000_000, 6_000).is_none(),
             "another instance's"

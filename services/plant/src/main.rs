@@ -139,6 +139,7 @@ fn run() -> i32 {
             start.t0_ns,
             period_ns,
             start.resumes.clone(),
+            start.from.as_ref().map_or(Vec::new(), |c| c.episodes.clone()),
         )
     });
     let rt = trms_runtime::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
@@ -177,7 +178,10 @@ fn run() -> i32 {
             last,
             lockstep_timeout_ns: s.lockstep_timeout_ms * 1_000_000,
         },
-        stats: Stats::new(&s.deadlines_us),
+        stats: Stats::new(
+            &s.deadlines_us,
+            start.from.as_ref().map_or(Vec::new(), |c| c.episodes.clone()),
+        ),
         dt,
     };
     let loop_start = now_ns();

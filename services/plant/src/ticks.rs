@@ -15,7 +15,7 @@ use crate::rig::Rig;
 use trms_contract::samples::{CommandV2, MeasurementV1, Sample, Stamp};
 use trms_contract::stack::Mode;
 use trms_contract::summary::Episode;
-use trms_core::gate::{Gate, GateEvent, Offer};
+use trms_core::gate::{Gate, GateEvent, Offer, SafeCause};
 use trms_core::model::RateState;
 use trms_core::Axes;
 use trms_runtime::clock::now_ns;
@@ -60,7 +60,10 @@ pub struct Stats {
 }
 
 impl Stats {
-    pub fn new(d: &trms_contract::stack::Deadlines) -> Self {
+    /// `episodes`: those of earlier processes of this run (a resumed plant).
+    pub fn new(d: &trms_contract::stack::Deadlines, episodes: Vec<Episode>) -> Self {
+        let mut kept = Vec::with_capacity(MAX_EPISODES.max(episodes.len() + 64));
+        kept.extend(episodes);
         Self {
             wake: Latency::new(d.wake * 1000),
             e2e: Latency::new(d.e2e * 1000),
@@ -70,7 +73,7 @@ impl Stats {
             first_missing: None,
             io_read_failures: 0,
             io_write_failures: 0,
-            episodes: Vec::with_capacity(MAX_EPISODES),
+            episodes: kept,
             ticks: 0,
         }
     }
@@ -138,12 +141,16 @@ impl<R: Rig> PlantLoop<R> {
                 if self.gate.counters().missing > missing {
                     self.stats.first_missing.get_or_insert(k - 1);
                 }
-                self.record(d.event);
+                if let (Some(i), Some(c)) = (self.record(d.event), life.checkpoint) {
+                    c.episode(i, &self.stats.episodes[i]);
+                }
                 d.duty
             } else {
                 self.gate.duty()
             };
-            self.drive(k, sched, late, duty);
+            if let (Some(i), Some(c)) = (self.drive(k, sched, late, duty), life.checkpoint) {
+                c.episode(i, &self.stats.episodes[i]);
+            }
             prev_sched = sched;
             self.stats.ticks += 1;
             let counters = Counters {
@@ -226,8 +233,9 @@ impl<R: Rig> PlantLoop<R> {
         Ok(())
     }
 
-    /// Drives the rig with `duty`, reads it, publishes Measurement k.
-    fn drive(&mut self, k: u64, sched: u64, late: u64, duty: Axes<f64>) {
+    /// Drives the rig with `duty`, reads it, publishes Measurement k; the episode that
+    /// changed, if one did.
+    fn drive(&mut self, k: u64, sched: u64, late: u64, duty: Axes<f64>) -> Option<usize> {
         let write = self.rig.write(k, duty);
         let read = self.rig.read(k, duty);
         if write.is_err() {
@@ -253,33 +261,37 @@ impl<R: Rig> PlantLoop<R> {
             _ => Ok(()),
         };
         let ev = self.gate.io(k, io);
-        self.record(ev);
+        let changed = self.record(ev);
         self.rig.pass(self.dt);
+        changed
     }
 
-    /// Keeps a gate event as an episode.
-    fn record(&mut self, ev: Option<GateEvent>) {
+    /// Keeps a gate event as an episode; the index of the episode it changed.
+    fn record(&mut self, ev: Option<GateEvent>) -> Option<usize> {
+        let eps = &mut self.stats.episodes;
         match ev {
             Some(GateEvent::Entered {
                 cause,
                 tick,
                 last_valid_tick,
                 detection_ticks,
-            }) if self.stats.episodes.len() < self.stats.episodes.capacity() => {
-                self.stats.episodes.push(Episode {
+            }) if eps.len() < eps.capacity() => {
+                eps.push(Episode {
                     last_valid_tick,
                     entry_tick: tick,
                     detection_ticks,
                     exit_tick: None,
                     cause,
                 });
+                Some(eps.len() - 1)
             }
-            Some(GateEvent::Left { tick }) => {
-                if let Some(e) = self.stats.episodes.last_mut() {
-                    e.exit_tick = Some(tick);
-                }
+            // The end of a restart's outage is not an episode (the resumes record it).
+            Some(GateEvent::Left { tick, cause }) if cause != SafeCause::Restart => {
+                let e = eps.last_mut()?;
+                e.exit_tick = Some(tick);
+                Some(eps.len() - 1)
             }
-            _ => {}
+            _ => None,
         }
     }
 

@@ -104,8 +104,8 @@ pub enum GateEvent {
         last_valid_tick: u64,
         detection_ticks: u32,
     },
-    /// A fresh valid command at `tick` ended the safe state.
-    Left { tick: u64 },
+    /// A fresh valid command at `tick` ended the safe state entered for `cause`.
+    Left { tick: u64, cause: SafeCause },
 }
 
 /// The duty for a tick, and what changed.
@@ -213,9 +213,9 @@ impl Gate {
         self.want = None;
         match self.taken.take() {
             Some(cmd) => {
-                if self.is_safe() && self.io_ok_streak > 0 {
+                if let (GateState::Safe(cause), true) = (self.state, self.io_ok_streak > 0) {
                     self.state = GateState::Recovering;
-                    event = Some(GateEvent::Left { tick: k });
+                    event = Some(GateEvent::Left { tick: k, cause });
                 }
                 self.duty = match self.state {
                     GateState::Safe(_) => self.duty,
@@ -411,7 +411,13 @@ mod tests {
         g.decide(4);
         assert_eq!(g.io(4, Ok(())), None);
         let dec = tick(&mut g, 5, Some(d(0.5, 0.5)));
-        assert_eq!(dec.event, Some(GateEvent::Left { tick: 5 }));
+        assert_eq!(
+            dec.event,
+            Some(GateEvent::Left {
+                tick: 5,
+                cause: SafeCause::SensorRead
+            })
+        );
     }
 
     #[test]
@@ -428,7 +434,13 @@ mod tests {
         assert!(g.is_safe());
         g.io(11, Ok(()));
         let dec = tick(&mut g, 12, Some(d(0.35, 0.5)));
-        assert_eq!(dec.event, Some(GateEvent::Left { tick: 12 }));
+        assert_eq!(
+            dec.event,
+            Some(GateEvent::Left {
+                tick: 12,
+                cause: SafeCause::Commands
+            })
+        );
         assert_eq!(g.state(), GateState::Recovering);
         assert!((dec.duty.h - 0.1).abs() < 1e-12 && (dec.duty.v - 0.1).abs() < 1e-12);
         let dec = tick(&mut g, 13, Some(d(0.35, 0.5)));
@@ -454,7 +466,13 @@ mod tests {
         assert_eq!(g.state(), GateState::Safe(SafeCause::Restart));
         assert_eq!(g.duty(), d(0.0, 0.0));
         let dec = tick(&mut g, 101, Some(d(0.05, 0.05)));
-        assert_eq!(dec.event, Some(GateEvent::Left { tick: 101 }));
+        assert_eq!(
+            dec.event,
+            Some(GateEvent::Left {
+                tick: 101,
+                cause: SafeCause::Restart
+            })
+        );
         assert_eq!(g.counters().missing, 7);
     }
 
