@@ -97,19 +97,25 @@ fn run() -> i32 {
     std::fs::create_dir_all(dir)
         .map_err(|e| format!("cannot create {}: {e}", dir.display()))
         .or_exit(exit::CONFIG);
-    let seg = next_segment(dir);
-    let mut out = Outputs::open(dir, seg, cfg.stack.log_quota_mb, cfg.core.loop_.rate_hz);
+    // A full disk (or a file-size limit) must end in failed writes the logger counts, never
+    // in the signal that would kill it.
+    // SAFETY: setting a signal's disposition to ignore has no memory-safety preconditions.
+    unsafe {
+        nix::libc::signal(nix::libc::SIGXFSZ, nix::libc::SIG_IGN);
+    }
+    let quota = outputs::quota(cfg.stack.log_quota_mb);
+    let mut out = Outputs::open(dir, next_segment(dir), &quota, cfg.core.loop_.rate_hz);
     let mut asm = Assembler::new(cfg.core.loop_.dt());
     let mut acc = indices(&cfg);
     hb.ready("ports up, logging");
+    let rate = cfg.core.loop_.rate_hz;
     let code = match log_until_end(
         &mut inputs,
         &mut out,
         &mut asm,
         &mut acc,
         &mut health,
-        &hb,
-        &stop,
+        (&hb, &stop, dir, rate),
     ) {
         Ok(code) => code,
         Err(e) => {
@@ -119,6 +125,7 @@ fn run() -> i32 {
     };
     hb.stopping();
     out.flush();
+    let seg = out.segment;
     let s = LoggerSummary {
         segment: seg,
         rows: asm.rows,
@@ -154,8 +161,7 @@ fn log_until_end(
     asm: &mut Assembler,
     acc: &mut IndexAccumulator,
     health: &mut HealthReporter,
-    hb: &Heartbeat,
-    stop: &std::sync::atomic::AtomicBool,
+    (hb, stop, dir, rate_hz): (&Heartbeat, &std::sync::atomic::AtomicBool, &Path, f64),
 ) -> Result<i32, TransportError> {
     let mut ended = false;
     let mut last_input = now_ns();
@@ -165,8 +171,12 @@ fn log_until_end(
         polls += 1;
         if polls.is_multiple_of(100) {
             // Once a second the files catch up, so health.csv and the trajectory are never
-            // more than a second behind for someone reading them live.
+            // more than a second behind for someone reading them live; after a failed write,
+            // a new segment is tried.
             out.flush();
+            if out.should_retry() {
+                out.rotate(dir, rate_hz);
+            }
         }
         hb.progress();
         let (m_any, m_end) = drain(&mut *inputs.measurement, |m| {

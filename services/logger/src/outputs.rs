@@ -1,7 +1,10 @@
 //! The logger's files. Every output tolerates a full or failing disk: a file that cannot be
-//! created or written is reported once and its rows are counted, never retried on the loop's
-//! time. The disk budget (`[stack] log_quota_mb`) is shared by all of them: a write that does
-//! not fit fails with `StorageFull`, exactly as on a full disk.
+//! created or written is reported once and its rows are counted. A file whose write failed
+//! may hold a torn last row, so nothing more is appended to it: once a second the logger
+//! tries a new segment (`trajectory.N.csv`, ...), and carries on there when the disk takes
+//! writes again (a segment that cannot be started is removed, so a full disk is not littered).
+//! The disk budget (`[stack] log_quota_mb`) is shared by all of them: a write that does not
+//! fit fails with `StorageFull`, exactly as on a full disk, and a spent budget is final.
 
 use std::cell::Cell;
 use std::io::Write;
@@ -65,7 +68,7 @@ fn open_out(path: &Path, quota: &Rc<Cell<u64>>) -> (Box<dyn Write>, bool) {
 }
 
 /// Trajectory rows, raw samples, health reports and the chain-latency interval log of one
-/// logger segment.
+/// logger segment, and the counts of what could not be written (over all segments).
 pub struct Outputs {
     traj: csv::Writer<Box<dyn Write>>,
     traj_path: PathBuf,
@@ -73,10 +76,27 @@ pub struct Outputs {
     pub rows_unwritten: u64,
     bin: std::io::BufWriter<Box<dyn Write>>,
     bin_path: PathBuf,
+    bin_failed: bool,
     pub binlog_unwritten: u64,
     health: csv::Writer<Box<dyn Write>>,
     pub health_reports: u64,
     ilog: Option<IntervalLog>,
+    quota: Rc<Cell<u64>>,
+    /// When a write first failed in this segment.
+    pub failed_at: Option<std::time::Instant>,
+    pub segment: u32,
+}
+
+/// A budget below this is spent (no row fits any more): retrying is pointless.
+const SPENT: u64 = 4096;
+
+/// The shared disk budget of `[stack] log_quota_mb` (0: unlimited).
+pub fn quota(quota_mb: f64) -> Rc<Cell<u64>> {
+    Rc::new(Cell::new(if quota_mb > 0.0 {
+        (quota_mb * 1e6) as u64
+    } else {
+        u64::MAX
+    }))
 }
 
 /// One histogram per second of ticks of the chain latency (command k published minus tick
@@ -93,12 +113,8 @@ struct IntervalLog {
 }
 
 impl Outputs {
-    pub fn open(dir: &Path, seg: u32, quota_mb: f64, rate_hz: f64) -> Self {
-        let quota = Rc::new(Cell::new(if quota_mb > 0.0 {
-            (quota_mb * 1e6) as u64
-        } else {
-            u64::MAX
-        }));
+    pub fn open(dir: &Path, seg: u32, quota: &Rc<Cell<u64>>, rate_hz: f64) -> Self {
+        let quota = quota.clone();
         let traj_path = dir.join(segment("trajectory.csv", seg));
         let (traj_file, traj_ok) = open_out(&traj_path, &quota);
         let bin_path = dir.join(segment("samples.bin", seg));
@@ -121,6 +137,7 @@ impl Outputs {
         let ilog = IntervalLog::open(open_out(&ilog_path, &quota).0, rate_hz)
             .map_err(|e| eprintln!("warning: cannot write {}: {e}", ilog_path.display()))
             .ok();
+        let now = std::time::Instant::now();
         Self {
             traj: csv::Writer::from_writer(traj_file),
             traj_path,
@@ -128,23 +145,66 @@ impl Outputs {
             rows_unwritten: 0,
             bin,
             bin_path,
-            binlog_unwritten: u64::from(!bin_ok),
+            bin_failed: !bin_ok,
+            binlog_unwritten: 0,
             health,
             health_reports: 0,
             ilog,
+            quota,
+            failed_at: (!traj_ok || !bin_ok).then_some(now),
+            segment: seg,
         }
+    }
+
+    /// Whether a retry in a new segment may help: something failed, a second ago or more,
+    /// and not because the budget is spent.
+    pub fn should_retry(&self) -> bool {
+        self.failed_at
+            .is_some_and(|t| t.elapsed() >= std::time::Duration::from_secs(1))
+            && self.quota.get() >= SPENT
+    }
+
+    /// Tries a new segment: if all its files can be created and started, the logger carries
+    /// on there (keeping its counts); if not, the new files are removed and `self` stays.
+    pub fn rotate(&mut self, dir: &Path, rate_hz: f64) {
+        let seg = next_segment(dir);
+        let mut new = Outputs::open(dir, seg, &self.quota, rate_hz);
+        new.flush();
+        if new.failed_at.is_some() {
+            for name in [
+                "trajectory.csv",
+                "samples.bin",
+                "health.csv",
+                "chain-intervals.hlog",
+            ] {
+                let _ = std::fs::remove_file(dir.join(segment(name, seg)));
+            }
+            self.failed_at = Some(std::time::Instant::now());
+            return;
+        }
+        eprintln!("logger: writing again, in segment {seg}");
+        new.rows_unwritten = self.rows_unwritten;
+        new.binlog_unwritten = self.binlog_unwritten;
+        new.health_reports = self.health_reports;
+        *self = new;
+    }
+
+    fn failed(&mut self) {
+        self.failed_at.get_or_insert_with(std::time::Instant::now);
     }
 
     /// One raw sample into samples.bin.
     pub fn sample<T: Sample>(&mut self, s: &T) {
-        if self.binlog_unwritten > 0 {
+        if self.bin_failed {
             self.binlog_unwritten += 1;
         } else if binlog::write_sample(&mut self.bin, s).is_err() {
             eprintln!(
-                "warning: cannot write {}; raw samples are no longer logged",
+                "warning: cannot write {}; raw samples are counted, not written",
                 self.bin_path.display()
             );
+            self.bin_failed = true;
             self.binlog_unwritten += 1;
+            self.failed();
         }
     }
 
@@ -159,6 +219,7 @@ impl Outputs {
                 self.traj_path.display()
             );
             self.traj_failed = true;
+            self.failed();
         }
         self.rows_unwritten += u64::from(self.traj_failed);
     }
@@ -179,8 +240,15 @@ impl Outputs {
     }
 
     pub fn flush(&mut self) {
-        let _ = self.traj.flush();
-        let _ = self.bin.flush();
+        // A buffered write's failure shows here: the same as a failed write.
+        if self.traj.flush().is_err() && !self.traj_failed {
+            self.traj_failed = true;
+            self.failed();
+        }
+        if self.bin.flush().is_err() && !self.bin_failed {
+            self.bin_failed = true;
+            self.failed();
+        }
         let _ = self.health.flush();
     }
 }

@@ -19,8 +19,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-pub use trms_contract::summary::Resumed;
 use trms_contract::summary::Episode;
+pub use trms_contract::summary::Resumed;
 use trms_core::gate::{GateCounters, SafeCause};
 use trms_core::model::RateState;
 use trms_core::Axes;
@@ -355,8 +355,20 @@ mod tests {
             cause: SafeCause::Commands,
         };
         w.episode(0, &e);
-        w.episode(0, &Episode { exit_tick: Some(20), ..e });
-        w.episode(1, &Episode { cause: SafeCause::SensorRead, ..e });
+        w.episode(
+            0,
+            &Episode {
+                exit_tick: Some(20),
+                ..e
+            },
+        );
+        w.episode(
+            1,
+            &Episode {
+                cause: SafeCause::SensorRead,
+                ..e
+            },
+        );
         let x = RateState {
             angle: Axes::new(0.5, -0.25),
             rate: Axes::new(0.1, 0.2),
@@ -377,7 +389,11 @@ mod tests {
         assert_eq!(back.counters, c);
         assert_eq!(back.resumes, r);
         assert_eq!(back.episodes.len(), 2);
-        assert_eq!(back.episodes[0].exit_tick, Some(20), "the later change wins");
+        assert_eq!(
+            back.episodes[0].exit_tick,
+            Some(20),
+            "the later change wins"
+        );
         assert_eq!(back.episodes[1].cause, SafeCause::SensorRead);
         assert!(
             load(d, "other", 1_000_000, 6_000).is_none(),

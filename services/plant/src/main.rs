@@ -139,7 +139,10 @@ fn run() -> i32 {
             start.t0_ns,
             period_ns,
             start.resumes.clone(),
-            start.from.as_ref().map_or(Vec::new(), |c| c.episodes.clone()),
+            start
+                .from
+                .as_ref()
+                .map_or(Vec::new(), |c| c.episodes.clone()),
         )
     });
     let rt = trms_runtime::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
@@ -180,7 +183,10 @@ fn run() -> i32 {
         },
         stats: Stats::new(
             &s.deadlines_us,
-            start.from.as_ref().map_or(Vec::new(), |c| c.episodes.clone()),
+            start
+                .from
+                .as_ref()
+                .map_or(Vec::new(), |c| c.episodes.clone()),
         ),
         dt,
     };

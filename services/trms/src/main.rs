@@ -8,6 +8,7 @@ mod faults;
 mod plot;
 mod replay;
 mod report;
+mod soak;
 mod stack;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,9 @@ enum Command {
     Run(cmd::run::RunArgs),
     /// Break a running stack on purpose: kill, stop, rogue commands, CPU hog.
     Inject(cmd::inject::InjectArgs),
+    /// Run the stack for minutes to hours under a seeded random schedule of faults, and
+    /// report detection, recovery and the invariants (nothing invalid applied, no leak).
+    Soak(soak::SoakArgs),
     /// Latency benchmarks: the loop over iceoryx2, Unix sockets or UDP, each waiting strategy.
     Bench(cmd::bench::BenchArgs),
     /// Read a run's binary sample log (samples.bin), also after a crash.
@@ -87,6 +91,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => cmd::replay::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Inject(a) => cmd::inject::run(a),
+        Command::Soak(a) => soak::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
         Command::Config(a) => print_config(&a),

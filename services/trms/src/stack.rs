@@ -38,6 +38,15 @@ struct Service {
     finished: bool,
 }
 
+/// How a run is watched while it goes: the progress display of `trms run`, the soak's
+/// fault injector.
+pub trait Watch {
+    /// Every 10 ms while the stack runs.
+    fn tick(&mut self);
+    /// After the supervisor restarted a service.
+    fn restarted(&mut self, ev: &RestartEvent);
+}
+
 /// What supervision saw.
 pub struct Supervised {
     pub restarts: BTreeMap<ServiceId, u32>,
@@ -127,12 +136,10 @@ impl Stack {
 
     /// Supervises until the plant ends the run (or `limit` passes): a service that dies is
     /// restarted by the policy; a restarted plant resumes from its checkpoint (realtime).
-    /// `tick` is called every 10 ms (progress display); `on_restart` after each restart.
     pub fn supervise(
         &mut self,
         limit: Duration,
-        mut tick: impl FnMut(),
-        mut on_restart: impl FnMut(&RestartEvent),
+        watch: &mut dyn Watch,
     ) -> anyhow::Result<Supervised> {
         let mut sup = Supervisor::new(self.cfg.stack.supervision);
         let mut events = Vec::new();
@@ -173,12 +180,12 @@ impl Stack {
                             exit: st.to_string(),
                             at_s: self.started.elapsed().as_secs_f64(),
                         };
-                        on_restart(&ev);
+                        watch.restarted(&ev);
                         events.push(ev);
                     }
                 }
             }
-            tick();
+            watch.tick();
             std::thread::sleep(Duration::from_millis(10));
         }
     }

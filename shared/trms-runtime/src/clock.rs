@@ -29,6 +29,13 @@ pub fn sleep_until(t_ns: u64) {
 #[inline]
 pub fn spin_until(t_ns: u64) {
     while now_ns() < t_ns {
-        std::hint::spin_loop();
+        relax();
     }
+}
+
+/// One turn of a busy wait (the PAUSE hint: leaving it out made no measurable difference to
+/// the timed strategy here, in alternated 30 s runs at SCHED_FIFO 80).
+#[inline]
+pub fn relax() {
+    std::hint::spin_loop();
 }

@@ -281,7 +281,7 @@ fn poll<T: Sample>(
                 if now_ns() >= until {
                     return Ok(false);
                 }
-                std::hint::spin_loop();
+                crate::clock::relax();
             }
         }
     }

@@ -7,14 +7,14 @@
 //! processes left in shared memory is cleaned up.
 
 use super::sim::simulate_rows_to_plots;
-use crate::stack::Stack;
+use crate::stack::{Stack, Watch};
 use anyhow::{bail, Context};
 use clap::Args;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use trms_contract::run::{
-    FaultSummary, LoggerBrief, PlantBrief, RunLatency, RunSummary, STACK_FILE,
+    FaultSummary, LoggerBrief, PlantBrief, RestartEvent, RunLatency, RunSummary, STACK_FILE,
 };
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::{
@@ -46,102 +46,172 @@ pub struct RunArgs {
     json: bool,
 }
 
-/// The run's configuration: the given one (or the defaults) with this run's own instance,
-/// prefix and log directory, written into the run directory for the services and tools.
-fn prepare(a: &RunArgs) -> anyhow::Result<(StackConfig, PathBuf)> {
-    let mut cfg = match &a.config {
-        Some(p) => StackConfig::load(p)?,
-        None => StackConfig::default(),
-    };
-    if let Some(m) = a.mode {
-        cfg.stack.mode = m;
-    }
-    if let Some(d) = a.duration {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("duration must be positive and finite, got {d}");
+/// A run, decided before anything starts.
+pub struct Plan {
+    pub cfg: StackConfig,
+    pub out: PathBuf,
+    pub scenario: ScenarioName,
+    pub law: LawKind,
+    pub duration_s: f64,
+}
+
+impl Plan {
+    /// The run's configuration: `cfg` with this run's own instance, prefix and log directory
+    /// (and `mode`, if given), written into the run directory for the services and tools.
+    pub fn new(
+        mut cfg: StackConfig,
+        mode: Option<Mode>,
+        scenario: ScenarioName,
+        law: LawKind,
+        duration: Option<f64>,
+        out: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
+        if let Some(m) = mode {
+            cfg.stack.mode = m;
         }
+        if let Some(d) = duration {
+            if !(d.is_finite() && d > 0.0) {
+                bail!("duration must be positive and finite, got {d}");
+            }
+        }
+        let pid = std::process::id();
+        let out = out.unwrap_or_else(|| {
+            PathBuf::from(format!(
+                "runs/{}-{}-{pid}",
+                scenario.name(),
+                cfg.stack.mode.name()
+            ))
+        });
+        std::fs::create_dir_all(&out)
+            .with_context(|| format!("cannot create {}", out.display()))?;
+        let out = out.canonicalize()?;
+        cfg.stack.instance = format!("run{pid}");
+        cfg.stack.iceoryx_prefix = format!("trms{pid}_");
+        cfg.stack.log_dir = out.to_string_lossy().into_owned();
+        if cfg.stack.transport.is_socket() && cfg.stack.socket_dir.is_empty() {
+            cfg.stack.socket_dir = format!("/tmp/trms-run{pid}");
+        }
+        cfg.validate()?;
+        std::fs::write(out.join(STACK_FILE), cfg.to_toml_string())?;
+        let duration_s = duration.unwrap_or(Scenario::new(scenario, &cfg.core.model()?).duration_s);
+        Ok(Self {
+            cfg,
+            out,
+            scenario,
+            law,
+            duration_s,
+        })
     }
-    let pid = std::process::id();
-    let out = a.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!(
-            "runs/{}-{}-{pid}",
-            a.scenario.name(),
-            cfg.stack.mode.name()
-        ))
-    });
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let out = out.canonicalize()?;
-    cfg.stack.instance = format!("run{pid}");
-    cfg.stack.iceoryx_prefix = format!("trms{pid}_");
-    cfg.stack.log_dir = out.to_string_lossy().into_owned();
-    if cfg.stack.transport.is_socket() && cfg.stack.socket_dir.is_empty() {
-        cfg.stack.socket_dir = format!("/tmp/trms-run{pid}");
+
+    fn service_args(&self) -> BTreeMap<ServiceId, Vec<String>> {
+        let (scenario, law) = (
+            self.scenario.name().to_string(),
+            self.law.name().to_string(),
+        );
+        [
+            (
+                ServiceId::Controller,
+                vec![
+                    "--scenario".into(),
+                    scenario.clone(),
+                    "--controller".into(),
+                    law,
+                ],
+            ),
+            (
+                ServiceId::Plant,
+                vec![
+                    "--scenario".into(),
+                    scenario,
+                    "--duration".into(),
+                    self.duration_s.to_string(),
+                ],
+            ),
+        ]
+        .into()
     }
-    cfg.validate()?;
-    std::fs::write(out.join(STACK_FILE), cfg.to_toml_string())?;
-    Ok((cfg, out))
+
+    pub fn title(&self) -> String {
+        format!(
+            "{} / {} ({})",
+            self.scenario.name(),
+            self.law.name(),
+            self.cfg.stack.mode.name()
+        )
+    }
+}
+
+/// Runs the stack of `plan` to its end under supervision, then joins the services'
+/// summaries and the trajectory: `summary.json`, `faults.md`, the plots.
+pub fn execute(
+    plan: &Plan,
+    watch: &mut dyn Watch,
+) -> anyhow::Result<(RunSummary, Vec<TrajectoryRow>)> {
+    let start = Instant::now();
+    let (cfg, out) = (&plan.cfg, &plan.out);
+    let mut stack = Stack::launch(cfg, &out.join(STACK_FILE), out, &plan.service_args())?;
+    let slowdown = if cfg.stack.mode == Mode::Lockstep {
+        1.0
+    } else {
+        2.0
+    };
+    let limit = Duration::from_secs_f64(plan.duration_s * slowdown + 30.0);
+    let sup = stack.supervise(limit, watch)?;
+    stack.finish()?;
+    let (rows, segments) = read_trajectory(out)?;
+    let mut summary = gather(cfg, out, &rows, segments, sup)?;
+    summary.scenario = plan.scenario.name().to_string();
+    summary.controller = plan.law.name().to_string();
+    summary.wall_s = start.elapsed().as_secs_f64();
+    summary::write_json(out, "summary.json", &summary)?;
+    simulate_rows_to_plots(out, &plan.title(), &rows)?;
+    crate::plot::latency(
+        &out.join("latency.png"),
+        &format!("{}: latency percentiles", plan.title()),
+        &latency_curves(out),
+    )?;
+    Ok((summary, rows))
+}
+
+/// The progress display of `trms run`.
+struct Spinner(indicatif::ProgressBar);
+
+impl Watch for Spinner {
+    fn tick(&mut self) {
+        self.0.tick();
+    }
+    fn restarted(&mut self, ev: &RestartEvent) {
+        self.0
+            .println(format!("restarted {} ({})", ev.service, ev.exit));
+    }
 }
 
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
-    let (cfg, out) = prepare(&a)?;
-    let sc = Scenario::new(a.scenario, &cfg.core.model()?);
-    let duration = a.duration.unwrap_or(sc.duration_s);
-    let (scenario, law) = (a.scenario.name(), a.controller.name());
-    let args: BTreeMap<ServiceId, Vec<String>> = [
-        (
-            ServiceId::Controller,
-            vec![
-                "--scenario".into(),
-                scenario.into(),
-                "--controller".into(),
-                law.into(),
-            ],
-        ),
-        (
-            ServiceId::Plant,
-            vec![
-                "--scenario".into(),
-                scenario.into(),
-                "--duration".into(),
-                duration.to_string(),
-            ],
-        ),
-    ]
-    .into();
-    let start = Instant::now();
-    let mut stack = Stack::launch(&cfg, &out.join(STACK_FILE), &out, &args)?;
-    let mode = cfg.stack.mode;
+    let cfg = match &a.config {
+        Some(p) => StackConfig::load(p)?,
+        None => StackConfig::default(),
+    };
+    let plan = Plan::new(
+        cfg,
+        a.mode,
+        a.scenario,
+        a.controller,
+        a.duration,
+        a.out.clone(),
+    )?;
     let bar = indicatif::ProgressBar::new_spinner();
     bar.set_message(format!(
-        "{scenario} / {law} ({}, {duration} s simulated)",
-        mode.name()
+        "{} , {} s simulated",
+        plan.title(),
+        plan.duration_s
     ));
-    let slowdown = if mode == Mode::Lockstep { 1.0 } else { 2.0 };
-    let limit = Duration::from_secs_f64(duration * slowdown + 30.0);
-    let sup = stack.supervise(
-        limit,
-        || bar.tick(),
-        |ev| bar.println(format!("restarted {} ({})", ev.service, ev.exit)),
-    )?;
-    stack.finish()?;
-    bar.finish_and_clear();
-    let (rows, segments) = read_trajectory(&out)?;
-    let mut summary = gather(&cfg, &out, &rows, segments, sup)?;
-    summary.scenario = scenario.to_string();
-    summary.controller = law.to_string();
-    summary.wall_s = start.elapsed().as_secs_f64();
-    summary::write_json(&out, "summary.json", &summary)?;
-    let title = format!("{scenario} / {law} ({})", mode.name());
-    simulate_rows_to_plots(&out, &title, &rows)?;
-    crate::plot::latency(
-        &out.join("latency.png"),
-        &format!("{scenario} ({}): latency percentiles", mode.name()),
-        &latency_curves(&out),
-    )?;
+    let mut spin = Spinner(bar);
+    let (summary, _) = execute(&plan, &mut spin)?;
+    spin.0.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        print_human(&summary, &title);
+        print_human(&summary, &plan.title());
     }
     Ok(())
 }
@@ -184,7 +254,7 @@ fn read_summary<S: ServiceSummary>(out: &Path, segment: u32) -> anyhow::Result<S
 }
 
 /// Joins the services' summaries, the trajectory and the supervisor's record.
-fn gather(
+pub fn gather(
     cfg: &StackConfig,
     out: &Path,
     rows: &[TrajectoryRow],

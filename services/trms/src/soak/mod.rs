@@ -1,0 +1,373 @@
+//! `trms soak`: one realtime run of the stack, supervised as in production, for minutes to
+//! hours under a seeded random schedule of faults (kills and stops of every service, rogue
+//! publishers, a CPU hog, a logger on a full disk, failing rig reads and writes), with a live
+//! progress line; then, per fault kind, detection and recovery, and the invariants: nothing
+//! invalid applied, no crash of a service that was not faulted, every tick logged or
+//! accounted for, nothing accumulating (descriptors, memory, shared-memory entries).
+
+mod inject;
+mod sample;
+pub mod schedule;
+
+use crate::cmd::run::{execute, Plan};
+use anyhow::Context;
+use clap::Args;
+use inject::{Injected, Injector};
+use sample::Sampler;
+use schedule::FaultKind;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use trms_contract::run::RunSummary;
+use trms_contract::stack::{Mode, StackConfig};
+use trms_contract::summary::{Episode, PlantSummary};
+use trms_contract::topic::ServiceId;
+use trms_core::control::LawKind;
+use trms_core::gate::SafeCause;
+use trms_core::scenario::ScenarioName;
+use trms_core::sim::TrajectoryRow;
+
+#[derive(Args)]
+pub struct SoakArgs {
+    /// Seconds of realtime run (minutes to hours).
+    #[arg(long)]
+    duration: f64,
+    /// Seed of the fault schedule (the same seed gives the same schedule).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Fault kinds to inject (default: all).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    faults: Option<Vec<FaultKind>>,
+    /// Faults per minute (on average; every kind in turn).
+    #[arg(long, default_value_t = 2.0)]
+    rate: f64,
+    /// Stack configuration to start from (default: the built-in one).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory (default runs/soak-<seed>-<pid>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Percentiles of a set (None when it is empty).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct P3 {
+    pub p50: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
+}
+
+fn p3(mut v: Vec<f64>) -> P3 {
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * p).round() as usize]);
+    P3 {
+        p50: q(0.5),
+        p99: q(0.99),
+        max: q(1.0),
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct KindReport {
+    pub count: usize,
+    /// Injected but not carried out (the target was between restarts).
+    pub not_injected: usize,
+    /// Faults that put the plant in its safe state (an episode or a restart's outage).
+    pub episodes: usize,
+    pub detection_ticks: P3,
+    /// From the plant's exit from the safe state (the service back) to the error back inside
+    /// the band it held before the fault.
+    pub recovery_s: P3,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakReport {
+    pub duration_s: f64,
+    pub seed: u64,
+    pub rate_per_min: f64,
+    pub faults: BTreeMap<FaultKind, KindReport>,
+    pub invalid_commands_applied: u64,
+    pub unaccounted_ticks: u64,
+    pub unfaulted_crashes: u64,
+    pub leaks: sample::Growth,
+    /// Safe-state episodes no fault explains (the VM's own stalls).
+    pub unexplained_episodes: usize,
+    /// The slowest detection of a fault that took the commands away (a stage killed or
+    /// stopped), ticks.
+    pub worst_command_loss_detection: Option<f64>,
+    pub cycles: u64,
+    pub restarts: BTreeMap<ServiceId, u32>,
+    pub run_dir: PathBuf,
+}
+
+/// Live figures from the plant's checkpoint: (safe-state entries, worst detection, t0).
+pub fn live_counters(run: &Path) -> Option<(u64, u64, u64)> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("plant.checkpoint.json")).ok()?)
+            .ok()?;
+    let c = &v["counters"]["gate"];
+    Some((
+        c["safe_entries"].as_u64()?,
+        c["max_detection"].as_u64()?,
+        v["t0_ns"].as_u64()?,
+    ))
+}
+
+pub fn run(a: SoakArgs) -> anyhow::Result<()> {
+    if !(a.duration.is_finite() && a.duration >= 30.0) {
+        anyhow::bail!("--duration must be at least 30 s, got {}", a.duration);
+    }
+    if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 15.0) {
+        anyhow::bail!(
+            "--rate must be between 0 and 15 faults a minute, got {}",
+            a.rate
+        );
+    }
+    let kinds = a.faults.clone().unwrap_or_else(|| FaultKind::ALL.to_vec());
+    let plan = schedule::plan(a.seed, a.duration, a.rate, &kinds);
+    let mut cfg = match &a.config {
+        Some(p) => StackConfig::load(p)?,
+        None => StackConfig::default(),
+    };
+    // The rig's failures are windows of run time, known before the start.
+    for f in &plan {
+        let w = [f.at_s, f.at_s + f.duration_ms as f64 / 1000.0];
+        match f.kind {
+            FaultKind::RigRead => cfg.stack.io_faults.read_failures.push(w),
+            FaultKind::RigWrite => cfg.stack.io_faults.write_failures.push(w),
+            _ => {}
+        }
+    }
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/soak-{}-{}", a.seed, std::process::id())));
+    let run_plan = Plan::new(
+        cfg,
+        Some(Mode::Realtime),
+        ScenarioName::Stabilize,
+        LawKind::SmdoSmc,
+        Some(a.duration),
+        Some(out),
+    )?;
+    trms_contract::summary::write_json(&run_plan.out, "soak-plan.json", &plan)?;
+    let sampler = Sampler::new(run_plan.cfg.stack.iceoryx_prefix.clone());
+    let mut inj = Injector::new(run_plan.out.clone(), plan.clone(), sampler, a.duration);
+    let result = execute(&run_plan, &mut inj);
+    inj.finish();
+    let (summary, rows) = result.context("the soak's run")?;
+    let report = analyse(&a, &run_plan, &summary, &rows, &inj)?;
+    trms_contract::summary::write_json(&run_plan.out, "soak.json", &report)?;
+    std::fs::write(
+        run_plan.out.join("soak.md"),
+        markdown(&report, &inj.injected),
+    )?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", markdown(&report, &inj.injected));
+    }
+    Ok(())
+}
+
+/// The tick of a monotonic instant on the run's schedule.
+fn tick_of(at_ns: u64, t0_ns: u64, period_ns: u64) -> u64 {
+    at_ns.saturating_sub(t0_ns) / period_ns.max(1)
+}
+
+fn service_faulted(kind: FaultKind) -> Option<ServiceId> {
+    use FaultKind::*;
+    match kind {
+        KillPlant | StopPlant => Some(ServiceId::Plant),
+        KillObserver | StopObserver => Some(ServiceId::Observer),
+        KillController | StopController => Some(ServiceId::Controller),
+        KillLogger | StopLogger | DiskFull => Some(ServiceId::Logger),
+        _ => None,
+    }
+}
+
+fn analyse(
+    a: &SoakArgs,
+    plan: &Plan,
+    summary: &RunSummary,
+    rows: &[TrajectoryRow],
+    inj: &Injector,
+) -> anyhow::Result<SoakReport> {
+    let plant: PlantSummary = trms_contract::summary::read(&plan.out, 0)?;
+    let dt = plan.cfg.core.loop_.dt();
+    let period_ns = (dt * 1e9).round() as u64;
+    let t0 = inj
+        .t0_ns
+        .context("the plant never published its schedule")?;
+    // The plant's episodes, and each restart's outage as an episode of its own.
+    let mut eps: Vec<Episode> = plant.episodes.clone();
+    eps.extend(plant.resumes.iter().map(|r| Episode {
+        last_valid_tick: r.from_tick,
+        entry_tick: r.from_tick,
+        detection_ticks: 0,
+        exit_tick: Some(r.at_tick),
+        cause: SafeCause::Restart,
+    }));
+    eps.sort_by_key(|e| e.last_valid_tick);
+    let judged = crate::faults::report(&eps, rows, dt).per_episode;
+    let mut used = vec![false; judged.len()];
+    let mut by_kind: BTreeMap<FaultKind, (KindReport, Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for f in &inj.injected {
+        let e = by_kind.entry(f.planned.kind).or_default();
+        e.0.count += 1;
+        if f.error.is_some() {
+            e.0.not_injected += 1;
+            continue;
+        }
+        let at = match f.planned.kind {
+            FaultKind::RigRead | FaultKind::RigWrite => (f.planned.at_s / dt).round() as u64,
+            _ => tick_of(f.at_ns, t0, period_ns),
+        };
+        let until = at + f.planned.duration_ms * 1_000_000 / period_ns + 400;
+        let hit = judged.iter().enumerate().position(|(i, j)| {
+            !used[i] && j.last_valid_tick + 5 >= at && j.last_valid_tick <= until
+        });
+        if let Some(i) = hit {
+            used[i] = true;
+            e.0.episodes += 1;
+            e.1.push(judged[i].detection_ticks as f64);
+            if let Some(r) = judged[i].recovery_s {
+                e.2.push(r);
+            }
+        }
+    }
+    let worst_command_loss_detection = by_kind
+        .iter()
+        .filter(|(k, _)| k.loses_commands())
+        .flat_map(|(_, v)| v.1.iter().copied())
+        .reduce(f64::max);
+    let faults = by_kind
+        .into_iter()
+        .map(|(k, (mut r, d, rec))| {
+            r.detection_ticks = p3(d);
+            r.recovery_s = p3(rec);
+            (k, r)
+        })
+        .collect();
+    Ok(SoakReport {
+        duration_s: a.duration,
+        seed: a.seed,
+        rate_per_min: a.rate,
+        faults,
+        invalid_commands_applied: plant.gate.invalid_applied,
+        unaccounted_ticks: unaccounted(rows, &plant, &inj.injected, t0, period_ns),
+        unfaulted_crashes: unfaulted(inj),
+        leaks: inj.sampler.growth(),
+        unexplained_episodes: used.iter().filter(|u| !**u).count(),
+        worst_command_loss_detection,
+        cycles: summary.cycles,
+        restarts: summary.faults.restarts.clone(),
+        run_dir: plan.out.clone(),
+    })
+}
+
+/// Restarts of a service no fault of the schedule hit in the 15 s before.
+fn unfaulted(inj: &Injector) -> u64 {
+    let start = inj.started_ns;
+    inj.restarts
+        .iter()
+        .filter(|ev| {
+            let at = start + (ev.at_s * 1e9) as u64;
+            !inj.injected.iter().any(|f| {
+                service_faulted(f.planned.kind) == Some(ev.service)
+                    && f.at_ns <= at
+                    && at - f.at_ns < 15_000_000_000
+            })
+        })
+        .count() as u64
+}
+
+/// Ticks the plant ran that no trajectory segment holds, outside the faults that lose rows
+/// by design (a stage or the logger down, a failed sensor read, a full disk) and outside the
+/// plant's own outages.
+fn unaccounted(
+    rows: &[TrajectoryRow],
+    plant: &PlantSummary,
+    injected: &[Injected],
+    t0: u64,
+    period_ns: u64,
+) -> u64 {
+    let last = rows.last().map_or(0, |r| r.seq);
+    let mut windows: Vec<(u64, u64)> = plant
+        .resumes
+        .iter()
+        .map(|r| (r.from_tick.saturating_sub(30), r.at_tick + 30))
+        .collect();
+    for f in injected.iter().filter(|f| f.error.is_none()) {
+        use FaultKind::*;
+        let at = tick_of(f.at_ns, t0, period_ns);
+        let d = f.planned.duration_ms * 1_000_000 / period_ns;
+        let (a, b) = match f.planned.kind {
+            // Stages and the logger are back within a second; what they miss is gone.
+            KillPlant | KillObserver | KillController | KillLogger => (at, at + 3000),
+            StopPlant | StopObserver | StopController | StopLogger | DiskFull => {
+                (at, at + d + 3000)
+            }
+            RigRead => {
+                let at = (f.planned.at_s * 1000.0) as u64;
+                (at, at + d + 60)
+            }
+            _ => continue,
+        };
+        windows.push((a.saturating_sub(30), b));
+    }
+    let have: std::collections::HashSet<u64> = rows.iter().map(|r| r.seq).collect();
+    (0..=last)
+        .filter(|k| !have.contains(k) && !windows.iter().any(|(a, b)| k >= a && k <= b))
+        .count() as u64
+}
+
+fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Soak: {:.0} s, seed {}, {} faults a minute\n\n{} faults injected, {} cycles; restarts {:?}.\n\n| fault | count | episodes | detection p50 / p99 / max [ticks] | recovery p50 / p99 / max [s] |\n|---|---|---|---|---|",
+        r.duration_s,
+        r.seed,
+        r.rate_per_min,
+        injected.len(),
+        r.cycles,
+        r.restarts
+    );
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+    for (k, v) in &r.faults {
+        let _ = writeln!(
+            s,
+            "| {} | {}{} | {} | {} / {} / {} | {} / {} / {} |",
+            k.name(),
+            v.count,
+            if v.not_injected > 0 {
+                format!(" ({} not injected)", v.not_injected)
+            } else {
+                String::new()
+            },
+            v.episodes,
+            f(v.detection_ticks.p50),
+            f(v.detection_ticks.p99),
+            f(v.detection_ticks.max),
+            f(v.recovery_s.p50),
+            f(v.recovery_s.p99),
+            f(v.recovery_s.max)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nInvariants: invalid commands applied {}, unaccounted ticks {}, crashes of unfaulted services {}, episodes no fault explains {}; growth over the run (worst service): descriptors {:+}, RSS {:+} kB, shared-memory entries {:+}.",
+        r.invalid_commands_applied,
+        r.unaccounted_ticks,
+        r.unfaulted_crashes,
+        r.unexplained_episodes,
+        r.leaks.fds,
+        r.leaks.rss_kb,
+        r.leaks.shm_entries
+    );
+    s
+}
