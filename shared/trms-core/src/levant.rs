@@ -119,7 +119,9 @@ impl Levant2 {
         let v0 = -self.k0 * (e0 * e0).cbrt() * sgn(e0) + self.z1;
         let e1 = self.z1 - v0;
         let v1 = -self.k1 * e1.abs().sqrt() * sgn(e1) + self.z2 + known_f2;
-        let v2 = -self.k2 * sgn(self.z2 - v1);
+        // `z2` estimates the unknown part of `f''`, `v1` the whole of it: the known input
+        // belongs on `z2`'s side of the comparison, or the exact solution is not a fixed point.
+        let v2 = -self.k2 * sgn(self.z2 + known_f2 - v1);
         self.z0 += self.dt * v0;
         self.z1 += self.dt * v1;
         self.z2 += self.dt * v2;
@@ -247,5 +249,45 @@ mod tests {
             e2 < e1,
             "second order rms^2 {e2} should beat first order {e1}"
         );
+    }
+
+    /// With the whole of `f''` known (`known_f2 = f''`), the exact solution (`z0 = f`,
+    /// `z1 = f'`, `z2 = 0`: nothing unknown) must be a fixed point, so the rate error stays at
+    /// the discretisation level, as small as without any input on a slow signal. The input
+    /// must therefore enter the last error as `z2 + known_f2 - v1`; comparing `z2 - v1`
+    /// makes `z2` chase `-known_f2` and leaves a rate error of 0.08-0.25 rad/s here.
+    #[test]
+    fn second_order_with_the_whole_input_known_is_exact() {
+        let (amp, w, dt) = (0.5, 2.0, 1e-3);
+        let f = |t: f64| amp * (w * t).sin();
+        let df = |t: f64| amp * w * (w * t).cos();
+        let d2f = |t: f64| -amp * w * w * (w * t).sin();
+        let mut d = Levant2::new(0.5, dt);
+        d.reset(f(0.0), df(0.0));
+        let mut worst: f64 = 0.0;
+        for k in 1..=20_000 {
+            let t = k as f64 * dt;
+            // The input of the interval that ends at this sample.
+            let z1 = d.step_with_input(f(t), d2f(t - dt));
+            if t > 2.0 {
+                worst = worst.max((z1 - df(t)).abs());
+            }
+        }
+        assert!(
+            worst < 0.01,
+            "rate error {worst} with the input fully known"
+        );
+        // The first-order differentiator with its input known is exact too.
+        let mut d1 = Levant1::new(0.5, dt);
+        d1.reset(f(0.0), df(0.0));
+        let mut worst1: f64 = 0.0;
+        for k in 1..=20_000 {
+            let t = k as f64 * dt;
+            let z1 = d1.step_with_input(f(t), d2f(t - dt));
+            if t > 2.0 {
+                worst1 = worst1.max((z1 - df(t)).abs());
+            }
+        }
+        assert!(worst1 < 0.01, "first order: rate error {worst1}");
     }
 }
