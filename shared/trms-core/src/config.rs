@@ -10,7 +10,7 @@ use crate::axes::Axes;
 use crate::control::{ActuatorLimits, PidConfig, SmcConfig, SmdoSmcConfig};
 use crate::model::Model;
 use crate::observer::ObserverConfig;
-use crate::params::{Params, ParamsError};
+use crate::params::{Params, ParamsError, ParamsOverride};
 use crate::plant::{Faults, SensorConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -75,7 +75,11 @@ impl Default for IndexConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// The simulated truth: what the plant integrates.
     pub plant: Params,
+    /// What the observer and the controller believe, where it differs from `[plant]` (keys it
+    /// does not set are `[plant]`'s): model mismatch as an input.
+    pub model: ParamsOverride,
     #[serde(rename = "loop")]
     pub loop_: LoopConfig,
     pub sensor: SensorConfig,
@@ -96,6 +100,8 @@ pub enum ConfigError {
     Parse(String),
     #[error("plant: {0}")]
     Params(#[from] ParamsError),
+    #[error("model: {0}")]
+    ModelParams(ParamsError),
     #[error("{key}: {reason}")]
     Invalid { key: &'static str, reason: String },
 }
@@ -137,12 +143,26 @@ impl Config {
         toml::to_string(self).expect("config serialises")
     }
 
+    /// The truth: the model the simulated plant integrates (`[plant]`).
     pub fn model(&self) -> Result<Model, ConfigError> {
         Ok(Model::new(self.plant)?)
     }
 
+    /// The parameters the observer and the controller use: `[model]` over `[plant]`.
+    pub fn controller_params(&self) -> Params {
+        self.model.apply(&self.plant)
+    }
+
+    /// The model the observer and the controller use (`[model]` over `[plant]`).
+    pub fn controller_model(&self) -> Result<Model, ConfigError> {
+        Model::new(self.controller_params()).map_err(ConfigError::ModelParams)
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.plant.validate()?;
+        self.controller_params()
+            .validate()
+            .map_err(ConfigError::ModelParams)?;
         positive("loop.rate_hz", self.loop_.rate_hz)?;
         if self.loop_.plant_substeps == 0 {
             return Err(invalid("loop.plant_substeps", "must be at least 1"));
@@ -163,6 +183,12 @@ impl Config {
             return Err(invalid(
                 "indices.settle_window_s",
                 "must be a non-negative number",
+            ));
+        }
+        if self.sensor.encoder_ppr == 0 {
+            return Err(invalid(
+                "sensor.encoder_ppr",
+                "must be at least 1 count per revolution (for unquantized angles, set sensor.ideal = true)",
             ));
         }
         if !self.sensor.noise_std_rad.is_finite() || self.sensor.noise_std_rad < 0.0 {
@@ -311,6 +337,9 @@ mod tests {
             ("[plant]\nt_tr = 0\n", "t_tr"),
             ("[plant]\nf_v = -1.0\n", "f_v"),
             ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
+            ("[sensor]\nencoder_ppr = 0\n", "sensor.encoder_ppr"),
+            ("[model]\nt_mr = -1.0\n", "model: parameter `t_mr`"),
+            ("[model]\nt_mrr = 1.0\n", "t_mrr"),
             ("[loop]\nrate_hz = 1234\n", "indices.sample_period_s"),
             (
                 "[observer]\nsmdo_gamma_s = { h = 0.05, v = -1 }\n",
@@ -328,6 +357,29 @@ mod tests {
             let e = Config::from_toml_str(src).unwrap_err().to_string();
             assert!(e.contains(key), "{src}: {e}");
         }
+    }
+
+    #[test]
+    fn the_model_section_overrides_the_plant_for_the_controller_only() {
+        let c = Config::from_toml_str("[plant]\nt_mr = 1.2\n[model]\nt_mr = 1.5\nf_v = 0.01\n")
+            .unwrap();
+        assert_eq!(c.model().unwrap().p.t_mr, 1.2);
+        let m = c.controller_model().unwrap();
+        assert_eq!((m.p.t_mr, m.p.f_v), (1.5, 0.01));
+        assert_eq!(m.p.t_tr, Params::default().t_tr);
+        // Without [model] the controller believes the truth.
+        let c = Config::from_toml_str("[plant]\nt_mr = 1.2\n").unwrap();
+        assert_eq!(c.controller_model().unwrap(), c.model().unwrap());
+        // And the section round-trips.
+        let c = Config::from_toml_str("[model]\nkbal = 0.001\n").unwrap();
+        assert_eq!(Config::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    /// `configs/default.toml` says it is the built-in defaults: it must stay exactly that.
+    #[test]
+    fn the_shipped_default_file_is_the_built_in_default() {
+        let text = include_str!("../../../configs/default.toml");
+        assert_eq!(Config::from_toml_str(text).unwrap(), Config::default());
     }
 
     #[test]

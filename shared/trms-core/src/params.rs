@@ -148,6 +148,76 @@ impl Default for Params {
     }
 }
 
+/// Defines [`ParamsOverride`] from the list of [`Params`]' fields, so the two cannot drift apart
+/// (a test checks that the list covers every field).
+macro_rules! params_override {
+    ($($field:ident: $ty:ty),* $(,)?) => {
+        /// Some of the parameters, each optional: the `[model]` section, what the observer and
+        /// the controller believe where it differs from the simulated truth (`[plant]`).
+        #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct ParamsOverride {
+            $(
+                #[serde(skip_serializing_if = "Option::is_none")]
+                pub $field: Option<$ty>,
+            )*
+        }
+
+        impl ParamsOverride {
+            /// `base` with every parameter this sets replaced.
+            pub fn apply(&self, base: &Params) -> Params {
+                let mut p = *base;
+                $(
+                    if let Some(v) = self.$field {
+                        p.$field = v;
+                    }
+                )*
+                p
+            }
+
+            /// Sets every parameter to `p`'s value.
+            pub fn all(p: &Params) -> Self {
+                Self { $($field: Some(p.$field),)* }
+            }
+
+            /// True when nothing is overridden (the model is the truth).
+            pub fn is_empty(&self) -> bool {
+                true $(&& self.$field.is_none())*
+            }
+        }
+    };
+}
+
+params_override!(
+    g: f64,
+    l_m: f64,
+    l_t: f64,
+    l_b: f64,
+    l_cb: f64,
+    r_ms: f64,
+    r_ts: f64,
+    m_mr: f64,
+    m_m: f64,
+    m_tr: f64,
+    m_t: f64,
+    m_cb: f64,
+    m_b: f64,
+    m_ms: f64,
+    m_ts: f64,
+    j_tr: f64,
+    j_mr: f64,
+    f_v: f64,
+    f_h: f64,
+    t_mr: f64,
+    t_tr: f64,
+    kbal: f64,
+    p_v1: Polynomial,
+    p_v2: Polynomial,
+    p_h1: Polynomial,
+    p_h2: Polynomial,
+    centrifugal: CentrifugalCoefficient,
+);
+
 #[derive(Debug, Error, PartialEq)]
 pub enum ParamsError {
     #[error("parameter `{name}` must be positive, got {value}")]
@@ -241,5 +311,68 @@ impl Params {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A parameter set that differs from the default in every field.
+    fn everything_different() -> Params {
+        let d = Params::default();
+        let poly = |c: &[f64]| Polynomial::from_descending(c).unwrap();
+        Params {
+            g: d.g * 1.1,
+            l_m: d.l_m * 1.1,
+            l_t: d.l_t * 1.1,
+            l_b: d.l_b * 1.1,
+            l_cb: d.l_cb * 1.1,
+            r_ms: d.r_ms * 1.1,
+            r_ts: d.r_ts * 1.1,
+            m_mr: d.m_mr * 1.1,
+            m_m: d.m_m * 1.1,
+            m_tr: d.m_tr * 1.1,
+            m_t: d.m_t * 1.1,
+            m_cb: d.m_cb * 1.1,
+            m_b: d.m_b * 1.1,
+            m_ms: d.m_ms * 1.1,
+            m_ts: d.m_ts * 1.1,
+            j_tr: d.j_tr * 1.1,
+            j_mr: d.j_mr * 1.1,
+            f_v: d.f_v * 1.1,
+            f_h: d.f_h * 1.1,
+            t_mr: d.t_mr * 1.1,
+            t_tr: d.t_tr * 1.1,
+            kbal: d.kbal * 1.1,
+            p_v1: poly(&[1.0, 2.0]),
+            p_v2: poly(&[3.0, 4.0]),
+            p_h1: poly(&[5.0, 6.0]),
+            p_h2: poly(&[7.0, 8.0]),
+            centrifugal: CentrifugalCoefficient::Lagrangian,
+        }
+    }
+
+    #[test]
+    fn an_override_of_everything_covers_every_field() {
+        let other = everything_different();
+        assert_eq!(ParamsOverride::all(&other).apply(&Params::default()), other);
+        assert_eq!(
+            ParamsOverride::all(&Params::default()).apply(&other),
+            Params::default()
+        );
+        assert!(ParamsOverride::default().is_empty());
+        assert!(!ParamsOverride::all(&other).is_empty());
+        assert_eq!(ParamsOverride::default().apply(&other), other);
+    }
+
+    #[test]
+    fn an_override_sets_only_its_keys() {
+        let o: ParamsOverride = toml::from_str("t_mr = 1.0\nkbal = 0.001\n").unwrap();
+        let p = o.apply(&Params::default());
+        assert_eq!((p.t_mr, p.kbal), (1.0, 0.001));
+        assert_eq!(p.t_tr, Params::default().t_tr);
+        let e = toml::from_str::<ParamsOverride>("t_mrr = 1.0\n").unwrap_err();
+        assert!(e.to_string().contains("t_mrr"), "{e}");
     }
 }

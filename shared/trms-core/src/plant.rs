@@ -106,15 +106,18 @@ impl Faults {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
-    /// Encoder pulses per revolution (4096 on the Feedback rig); 0 = no quantization.
+    /// Encoder pulses per revolution (4096 on the Feedback rig); at least 1 (an unquantized
+    /// measurement is `ideal`).
     pub encoder_ppr: u32,
     /// Standard deviation of additive Gaussian angle noise, rad (before quantization).
     pub noise_std_rad: f64,
     /// Seed of the noise generator: the same seed gives the same run.
     pub seed: u64,
-    /// Ideal measurement: also report the true rates, which the observer then uses instead of
-    /// differentiating. For comparison only; a real rig measures angles alone.
-    pub ideal_rates: bool,
+    /// Ideal measurement: the true angles (no quantization, no noise) and the true rates,
+    /// which the observer then uses instead of estimating them. For comparison only; a real
+    /// rig measures quantized angles alone.
+    #[serde(alias = "ideal_rates")]
+    pub ideal: bool,
 }
 
 impl Default for SensorConfig {
@@ -123,7 +126,7 @@ impl Default for SensorConfig {
             encoder_ppr: 4096,
             noise_std_rad: 0.0,
             seed: 1,
-            ideal_rates: false,
+            ideal: false,
         }
     }
 }
@@ -150,12 +153,12 @@ pub struct Sensor {
 
 impl Sensor {
     pub fn new(cfg: SensorConfig) -> Self {
-        let quantum = if cfg.encoder_ppr == 0 {
+        let quantum = if cfg.ideal || cfg.encoder_ppr == 0 {
             0.0
         } else {
             2.0 * std::f64::consts::PI / f64::from(cfg.encoder_ppr)
         };
-        let noise = (cfg.noise_std_rad > 0.0)
+        let noise = (!cfg.ideal && cfg.noise_std_rad > 0.0)
             .then(|| Normal::new(0.0, cfg.noise_std_rad).expect("validated std"));
         Self {
             cfg,
@@ -183,7 +186,7 @@ impl Sensor {
         }
         Measurement {
             angle: angle.map(|a| self.quantize(a)),
-            rate: if self.cfg.ideal_rates {
+            rate: if self.cfg.ideal {
                 truth.rate
             } else {
                 Axes::splat(f64::NAN)
@@ -352,7 +355,7 @@ mod tests {
         assert_eq!(s.quantize(0.1 + q * 0.1), s.quantize(0.1));
         let cfg = SensorConfig {
             noise_std_rad: 0.01,
-            encoder_ppr: 0,
+            encoder_ppr: 1 << 30,
             ..Default::default()
         };
         let truth = RateState::default();

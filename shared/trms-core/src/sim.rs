@@ -48,17 +48,28 @@ pub struct TickRecord {
     pub applied: Axes<f64>,
 }
 
+/// Builds the observer of a run from the configuration, on the controller's model (`[model]`
+/// over `[plant]`): what the observer service runs.
+pub fn build_observer(cfg: &Config) -> Result<Observer, SimError> {
+    cfg.validate()?;
+    Ok(Observer::new(
+        cfg.controller_model()?,
+        cfg.observer,
+        cfg.loop_.dt(),
+    )?)
+}
+
 /// Builds the observer and the controller of a run from the configuration: the one place
-/// where configuration becomes step functions, shared with the services.
+/// where configuration becomes step functions, shared with the services. Both use the
+/// controller's model (`[model]` over `[plant]`); only the simulated plant uses the truth.
 pub fn build_loop(
     cfg: &Config,
     scenario: &Scenario,
     law: LawKind,
 ) -> Result<(Observer, Controller), SimError> {
-    cfg.validate()?;
-    let model = cfg.model()?;
+    let observer = build_observer(cfg)?;
+    let model = cfg.controller_model()?;
     let dt = cfg.loop_.dt();
-    let observer = Observer::new(model, cfg.observer, dt)?;
     let reference =
         ReferenceGenerator::new(scenario.shape, cfg.reference.prefilter_omega_rad_s, dt)?;
     let law = match law {

@@ -162,8 +162,7 @@ fn experiments_track_from_the_rest_pitch() {
 #[test]
 fn ideal_measurement_is_not_worse_on_yaw() {
     let mut cfg = Config::default();
-    cfg.sensor.ideal_rates = true;
-    cfg.sensor.encoder_ppr = 0;
+    cfg.sensor.ideal = true;
     let sc = Scenario::new(ScenarioName::Sine, &cfg.model().unwrap());
     let ideal = run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, 50.0, |_| {}).unwrap();
     let (real, _) = run(ScenarioName::Sine, LawKind::SmdoSmc);

@@ -55,8 +55,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
         return open_loop(&cfg, inputs, out, a.x0.as_deref());
     }
     if a.ideal {
-        cfg.sensor.ideal_rates = true;
-        cfg.sensor.encoder_ppr = 0;
+        cfg.sensor.ideal = true;
     }
     let name: ScenarioName = a
         .scenario
@@ -120,7 +119,7 @@ pub fn simulate(
             cycles: s.cycles,
             duration_s,
             rate_hz: cfg.loop_.rate_hz,
-            ideal_measurement: cfg.sensor.ideal_rates,
+            ideal_measurement: cfg.sensor.ideal,
             encoder_ppr: cfg.sensor.encoder_ppr,
             indices: s.indices,
             diverged: s.diverged,

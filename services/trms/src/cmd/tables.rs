@@ -64,8 +64,7 @@ struct Tables {
 pub fn run(a: TablesArgs) -> anyhow::Result<()> {
     let mut cfg = load_config(a.config.as_deref())?;
     if a.ideal {
-        cfg.sensor.ideal_rates = true;
-        cfg.sensor.encoder_ppr = 0;
+        cfg.sensor.ideal = true;
     }
     let mut rows = Vec::new();
     for (sc, name) in [
