@@ -11,6 +11,7 @@ use crate::control::{ActuatorLimits, PidConfig, SmcConfig, SmdoSmcConfig};
 use crate::model::Model;
 use crate::observer::ObserverConfig;
 use crate::params::{Params, ParamsError, ParamsOverride};
+use crate::plan::PlanConfig;
 use crate::plant::{Faults, SensorConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -88,6 +89,8 @@ pub struct Config {
     pub observer: ObserverConfig,
     pub actuator: ActuatorLimits,
     pub reference: ReferenceConfig,
+    /// The feed-forward plan through the rotor lag (SMDO-SMC).
+    pub plan: PlanConfig,
     pub smdo_smc: SmdoSmcConfig,
     pub pid: PidConfig,
     pub smc: SmcConfig,
@@ -141,6 +144,21 @@ impl Config {
 
     pub fn to_toml_string(&self) -> String {
         toml::to_string(self).expect("config serialises")
+    }
+
+    /// The same configuration with the paper's SMDO-SMC in place of this project's: no plan
+    /// (the prefiltered reference), the paper's observer (Levant rates, rotor reactions left
+    /// to the SMDO) and its gains. What `trms tables` shows as `smdo-smc-paper`.
+    pub fn with_paper_law(&self) -> Config {
+        Config {
+            observer: ObserverConfig::paper(),
+            smdo_smc: SmdoSmcConfig::paper(),
+            plan: PlanConfig {
+                enabled: false,
+                ..self.plan
+            },
+            ..*self
+        }
     }
 
     /// The truth: the model the simulated plant integrates (`[plant]`).
@@ -199,6 +217,10 @@ impl Config {
         }
         let o = &self.observer;
         positive_axes("observer.rate_lipschitz", o.rate_lipschitz)?;
+        positive_axes(
+            "observer.rate_observer_bandwidth_rad_s",
+            o.rate_observer_bandwidth_rad_s,
+        )?;
         positive_axes("observer.smdo_k1", o.smdo_k1)?;
         positive_axes("observer.smdo_gamma_s", o.smdo_gamma_s)?;
         let a = &self.actuator;
@@ -221,7 +243,9 @@ impl Config {
             "reference.prefilter_omega_rad_s",
             self.reference.prefilter_omega_rad_s,
         )?;
+        self.validate_plan()?;
         let s = &self.smdo_smc;
+        positive_axes("smdo_smc.delta1_filter_rad_s", s.delta1_filter_rad_s)?;
         positive_axes("smdo_smc.lambda", s.lambda)?;
         positive_axes("smdo_smc.k2", s.k2)?;
         positive_axes("smdo_smc.k3", s.k3)?;
@@ -268,6 +292,37 @@ impl Config {
                 }
                 window(key, l.start_s, l.end_s)?;
             }
+        }
+        Ok(())
+    }
+}
+
+impl Config {
+    fn validate_plan(&self) -> Result<(), ConfigError> {
+        let p = &self.plan;
+        positive("plan.block_s", p.block_s)?;
+        let ticks = p.block_s / self.loop_.dt();
+        if (ticks - ticks.round()).abs() > 1e-6 || (ticks.round() as usize) < p.units() {
+            return Err(invalid(
+                "plan.block_s",
+                format!(
+                    "must be a whole number of control periods and at least {} of them (one \
+                     per unit of an iteration), got {} s",
+                    p.units(),
+                    p.block_s
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("plan.angle_weight", p.angle_weight),
+            ("plan.duty_rate_weight", p.duty_rate_weight),
+        ] {
+            positive_axes(key, v)?;
+        }
+        positive("plan.angle_floor_rad", p.angle_floor_rad)?;
+        positive("plan.duty_floor", p.duty_floor)?;
+        if p.qp_iterations == 0 {
+            return Err(invalid("plan.qp_iterations", "must be at least 1"));
         }
         Ok(())
     }
@@ -338,6 +393,8 @@ mod tests {
             ("[plant]\nf_v = -1.0\n", "f_v"),
             ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
             ("[sensor]\nencoder_ppr = 0\n", "sensor.encoder_ppr"),
+            ("[plan]\nblock_s = 0.01\n", "plan.block_s"),
+            ("[plan]\nblock_s = 0.1005\n", "plan.block_s"),
             ("[model]\nt_mr = -1.0\n", "model: parameter `t_mr`"),
             ("[model]\nt_mrr = 1.0\n", "t_mrr"),
             ("[loop]\nrate_hz = 1234\n", "indices.sample_period_s"),

@@ -12,8 +12,10 @@
 //! - [`plant`]: the simulated rig: RK4 integration, faults, sensor model.
 //! - [`lti`]: exact zero-order-hold discretisation of linear filters.
 //! - [`levant`]: Levant's robust exact differentiators.
+//! - [`eso`]: the model-based state observer, the alternative for the angle rates.
 //! - [`observer`]: rate estimation, actuator-state propagation and the SMDO.
-//! - [`reference`]: reference signals and the smooth prefilter.
+//! - [`reference`]: reference signals, their segments and the smooth prefilter.
+//! - [`plan`]: the model-predictive plan through the rotor lag (reference and feed-forward).
 //! - [`control`]: the SMDO-SMC law and the PID and classical SMC baselines.
 //! - [`scenario`]: the paper's scenarios.
 //! - [`indices`]: tracking and control indices.
@@ -23,12 +25,14 @@
 pub mod axes;
 pub mod config;
 pub mod control;
+pub mod eso;
 pub mod indices;
 pub mod levant;
 pub mod lti;
 pub mod model;
 pub mod observer;
 pub mod params;
+pub mod plan;
 pub mod plant;
 pub mod reference;
 pub mod scenario;

@@ -73,6 +73,15 @@ pub fn fourth_order_lowpass(gamma: f64) -> (SMatrix<f64, 4, 4>, SVector<f64, 4>)
     (a, b)
 }
 
+/// Critically damped second-order low-pass `w^2 / (s + w)^2` in phase-variable form; the
+/// states are the output and its derivative (a linear differentiator of the input).
+pub fn second_order_lowpass(omega: f64) -> (SMatrix<f64, 2, 2>, SVector<f64, 2>) {
+    let w = omega;
+    let a = SMatrix::<f64, 2, 2>::from_row_slice(&[0.0, 1.0, -w * w, -2.0 * w]);
+    let b = SVector::<f64, 2>::new(0.0, w * w);
+    (a, b)
+}
+
 /// Critically damped third-order model `w^3 / (s + w)^3` in phase-variable form; the states are
 /// the output and its first two derivatives, which is what a twice-differentiable reference needs.
 pub fn third_order_prefilter(omega: f64) -> (SMatrix<f64, 3, 3>, SVector<f64, 3>) {

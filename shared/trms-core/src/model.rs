@@ -226,6 +226,59 @@ impl Model {
         ]
     }
 
+    /// Jacobians of [`Model::derivative`]: `(d f / d x, d f / d duty)` (rows: the derivative of
+    /// each state; columns: the states, or the duties `h`, `v`), by the chain rule. The planner
+    /// linearises the plant along its predicted trajectory with these (finite differences would
+    /// cost four times as many model evaluations).
+    pub fn jacobian(&self, x: &[f64; 6], inp: &PlantInputs) -> ([[f64; 6]; 6], [[f64; 2]; 6]) {
+        let s = MomentumState::from_array(x);
+        let p = &self.p;
+        let clamp = |u: f64| u.clamp(-1.0, 1.0);
+        // d(clamped u)/du: the polynomials see the clamped input.
+        let inside = |u: f64| if (-1.0..=1.0).contains(&u) { 1.0 } else { 0.0 };
+        let (uh, uv) = (clamp(s.rotor.h), clamp(s.rotor.v));
+        let (w_h, w_v) = (p.p_h1.eval(uh), p.p_v1.eval(uv));
+        let dw_h = p.p_h1.eval_derivative(uh) * inside(s.rotor.h);
+        let dw_v = p.p_v1.eval_derivative(uv) * inside(s.rotor.v);
+        let f_h = p.kbal * p.p_h2.eval(w_h) * inp.thrust_scale.h;
+        let df_h = p.kbal * p.p_h2.eval_derivative(w_h) * dw_h * inp.thrust_scale.h;
+        let df_v = p.kbal * p.p_v2.eval_derivative(w_v) * dw_v * inp.thrust_scale.v;
+        let (sv, cv) = s.angle.v.sin_cos();
+        let j_h = self.d * sv * sv + self.e * cv * cv + self.f;
+        let dj_h = 2.0 * (self.d - self.e) * sv * cv;
+        let om_h = (s.momentum.h + p.j_mr * w_v * cv) / j_h;
+        // Partials of the rates: Omega_h(a_v, H_h, u_vv), Omega_v(H_v, u_hh).
+        let dom_h_dav = (-p.j_mr * w_v * sv - om_h * dj_h) / j_h;
+        let dom_h_dhh = 1.0 / j_h;
+        let dom_h_duv = p.j_mr * dw_v * cv / j_h;
+        let dom_v_dhv = 1.0 / self.j_v;
+        let dom_v_duh = p.j_tr * dw_h / self.j_v;
+        let k = self.centrifugal;
+        let cs = cv * sv;
+        let mut a = [[0.0; 6]; 6];
+        a[0][1] = dom_h_dav;
+        a[0][2] = dom_h_dhh;
+        a[0][5] = dom_h_duv;
+        a[1][3] = dom_v_dhv;
+        a[1][4] = dom_v_duh;
+        a[2][1] = -f_h * p.l_t * sv - p.f_h * dom_h_dav;
+        a[2][2] = -p.f_h * dom_h_dhh;
+        a[2][4] = df_h * p.l_t * cv;
+        a[2][5] = -p.f_h * dom_h_duv;
+        a[3][1] = p.g * (-(self.a - self.b) * sv - self.c * cv)
+            - k * (2.0 * om_h * dom_h_dav * cs + om_h * om_h * (cv * cv - sv * sv));
+        a[3][2] = -k * 2.0 * om_h * dom_h_dhh * cs;
+        a[3][3] = -p.f_v * dom_v_dhv;
+        a[3][4] = -p.f_v * dom_v_duh;
+        a[3][5] = df_v * p.l_m - k * 2.0 * om_h * dom_h_duv * cs;
+        a[4][4] = -1.0 / p.t_tr;
+        a[5][5] = -1.0 / p.t_mr;
+        let mut b = [[0.0; 2]; 6];
+        b[4][0] = 1.0 / p.t_tr;
+        b[5][1] = 1.0 / p.t_mr;
+        (a, b)
+    }
+
     /// `f1(x1, x2)` of the control model (paper eq. 9); needs the main rotor speed for the
     /// gyroscopic term, hence the rotor state.
     #[inline]
@@ -257,6 +310,16 @@ impl Model {
                 / self.j_h(pitch),
             p.j_tr / p.t_tr * (duty.h - u.h) * p.p_h1.eval_derivative(u.h) / self.j_v,
         )
+    }
+
+    /// The angular accelerations of the full model at `x` under `duty`: the control model's
+    /// `f1 + g1 rho1(x3)` plus the rotor reactions, which is the whole of it (eq. 5-7; tested).
+    #[inline]
+    pub fn angular_acceleration(&self, x: &RateState, inp: &PlantInputs) -> Axes<f64> {
+        self.f1(x.angle, x.rate, x.rotor)
+            + self.g1(x.angle.v) * self.thrust(x.rotor) * inp.thrust_scale
+            + inp.load_torque / Axes::new(self.j_h(x.angle.v), self.j_v)
+            + self.rotor_reaction(x.angle.v, x.rotor, inp.duty)
     }
 
     /// Diagonal of `g1(x1)` (paper eq. 10), in 1/(kg m): angular acceleration per newton.
@@ -382,6 +445,64 @@ mod tests {
             let j = m.thrust_slope(Axes::splat(u));
             assert!((fd.h - j.h).abs() < 1e-6 && (fd.v - j.v).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let m = Model::default();
+        let x = [0.3, -0.25, 0.004, -0.002, 0.35, 0.8];
+        let inp = PlantInputs {
+            duty: Axes::new(0.2, 0.9),
+            thrust_scale: Axes::new(1.0, 0.9),
+            load_torque: Axes::splat(0.0),
+        };
+        let (a, b) = m.jacobian(&x, &inp);
+        let f0 = m.derivative(&x, &inp);
+        let h = 1e-7;
+        for j in 0..6 {
+            let mut xp = x;
+            xp[j] += h;
+            let f = m.derivative(&xp, &inp);
+            for i in 0..6 {
+                let fd = (f[i] - f0[i]) / h;
+                assert!((fd - a[i][j]).abs() < 1e-5 * (1.0 + fd.abs()), "A[{i}][{j}]: {} vs {fd}", a[i][j]);
+            }
+        }
+        for (j, d) in [Axes::new(h, 0.0), Axes::new(0.0, h)].into_iter().enumerate() {
+            let f = m.derivative(&x, &PlantInputs { duty: inp.duty + d, ..inp });
+            for i in 0..6 {
+                let fd = (f[i] - f0[i]) / h;
+                assert!((fd - b[i][j]).abs() < 1e-5 * (1.0 + fd.abs()), "B[{i}][{j}]");
+            }
+        }
+    }
+
+    /// The control model plus the rotor reactions is the momentum-form model: its rates'
+    /// derivative, by finite differences, is `angular_acceleration`.
+    #[test]
+    fn angular_acceleration_is_the_rates_derivative() {
+        let m = Model::default();
+        let x = RateState {
+            angle: Axes::new(0.3, -0.25),
+            rate: Axes::new(0.4, -0.3),
+            rotor: Axes::new(0.35, 0.8),
+        };
+        let inp = PlantInputs {
+            duty: Axes::new(-0.4, 1.0),
+            thrust_scale: Axes::new(1.0, 0.8),
+            load_torque: Axes::new(0.0, -0.01),
+        };
+        let xm = m.momentum_state(&x).to_array();
+        let h = 1e-6;
+        let d = m.derivative(&xm, &inp);
+        let mut xp = xm;
+        for i in 0..6 {
+            xp[i] += h * d[i];
+        }
+        let rate_p = m.rates(&MomentumState::from_array(&xp));
+        let fd = (rate_p - x.rate) / h;
+        let a = m.angular_acceleration(&x, &inp);
+        assert!((fd.h - a.h).abs() < 1e-4 && (fd.v - a.v).abs() < 1e-4, "{fd:?} vs {a:?}");
     }
 
     #[test]

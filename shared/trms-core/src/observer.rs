@@ -10,13 +10,26 @@
 //!   `1/(gamma s + 1)^4`, discretised exactly.
 
 use crate::axes::Axes;
+use crate::eso::Eso;
 use crate::levant::sgn;
 use crate::levant::{Differentiator, DifferentiatorOrder};
 use crate::lti::{fourth_order_lowpass, DiscreteLti, LtiError};
-use crate::model::Model;
+use crate::model::{Model, PlantInputs, RateState};
 use crate::plant::Measurement;
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
+
+/// How the angle rates are estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RateEstimator {
+    /// Levant differentiators on the encoder angles (the paper's choice).
+    #[default]
+    Levant,
+    /// A linear observer of angle, rate and unmodelled acceleration driven by the model's
+    /// acceleration ([`crate::eso`]): the angle estimate is smoothed below one count too.
+    ModelObserver,
+}
 
 /// What drives the SMDO's integral in place of the thrust.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -34,6 +47,10 @@ pub enum SmdoInput {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObserverConfig {
+    /// Levant differentiators or the model-based observer.
+    pub rate_estimator: RateEstimator,
+    /// Bandwidth of the model-based observer per axis, rad/s.
+    pub rate_observer_bandwidth_rad_s: Axes<f64>,
     /// Order of the Levant differentiators that estimate the angle rates.
     pub rate_differentiator: DifferentiatorOrder,
     /// Their Lipschitz constant `L` per axis (bound on the highest derivative the order needs).
@@ -55,6 +72,21 @@ pub struct ObserverConfig {
 impl Default for ObserverConfig {
     fn default() -> Self {
         Self {
+            rate_estimator: RateEstimator::ModelObserver,
+            rate_observer_bandwidth_rad_s: Axes::splat(3.0),
+            model_rotor_reaction: true,
+            ..Self::paper()
+        }
+    }
+}
+
+impl ObserverConfig {
+    /// The paper's observer: Levant differentiators on the encoder angles, the rotor reactions
+    /// left in `d` for the SMDO (gains as tuned for the paper's law).
+    pub fn paper() -> Self {
+        Self {
+            rate_estimator: RateEstimator::Levant,
+            rate_observer_bandwidth_rad_s: Axes::splat(3.0),
             rate_differentiator: DifferentiatorOrder::Second,
             rate_lipschitz: Axes::new(2.79, 9.06),
             smdo_k1: Axes::new(0.69, 2.73),
@@ -158,12 +190,19 @@ impl Smdo {
     }
 }
 
+/// The rate estimators of both axes.
+#[derive(Debug, Clone)]
+enum Rates {
+    Levant(Axes<Differentiator>),
+    Model(Axes<Eso>),
+}
+
 /// The observer of one loop.
 #[derive(Debug, Clone)]
 pub struct Observer {
     model: Model,
     cfg: ObserverConfig,
-    rate_diff: Axes<Differentiator>,
+    rates: Rates,
     /// exp(-T / T_rotor): exact ZOH decay of the rotor lags over one tick.
     rotor_decay: Axes<f64>,
     rotor: Axes<f64>,
@@ -178,8 +217,18 @@ pub struct Observer {
 impl Observer {
     pub fn new(model: Model, cfg: ObserverConfig, dt: f64) -> Result<Self, LtiError> {
         let d = |l: f64| Differentiator::new(cfg.rate_differentiator, l, dt);
+        let e = |w: f64| Eso::new(w, dt);
+        let rates = match cfg.rate_estimator {
+            RateEstimator::Levant => {
+                Rates::Levant(Axes::new(d(cfg.rate_lipschitz.h), d(cfg.rate_lipschitz.v)))
+            }
+            RateEstimator::ModelObserver => Rates::Model(Axes::new(
+                e(cfg.rate_observer_bandwidth_rad_s.h),
+                e(cfg.rate_observer_bandwidth_rad_s.v),
+            )),
+        };
         Ok(Self {
-            rate_diff: Axes::new(d(cfg.rate_lipschitz.h), d(cfg.rate_lipschitz.v)),
+            rates,
             rotor_decay: model.rotor_time_constant().map(|tc| (-dt / tc).exp()),
             smdo: Smdo::new(cfg.smdo_k1, cfg.smdo_gamma_s, dt)?,
             model,
@@ -201,8 +250,6 @@ impl Observer {
         } else {
             Axes::splat(0.0)
         };
-        self.rate_diff.h.reset(m.angle.h, rate.h);
-        self.rate_diff.v.reset(m.angle.v, rate.v);
         self.rotor = m.applied_duty;
         self.prev_duty = m.applied_duty;
         self.prev_thrust = self.model.thrust(self.rotor);
@@ -213,8 +260,39 @@ impl Observer {
         } else {
             Axes::splat(0.0)
         };
+        let accel = self.model_acceleration(m.angle, rate, m.applied_duty);
+        match &mut self.rates {
+            Rates::Levant(d) => {
+                d.h.reset(m.angle.h, rate.h);
+                d.v.reset(m.angle.v, rate.v);
+            }
+            Rates::Model(o) => {
+                o.h.reset(m.angle.h, rate.h);
+                o.v.reset(m.angle.v, rate.v);
+                o.h.predict(accel.h);
+                o.v.predict(accel.v);
+            }
+        }
         self.smdo.reset(rate, f1, g1, Axes::splat(0.0));
         self.initialized = true;
+    }
+
+    /// The whole model's angular acceleration over the coming tick (the rotor reactions of
+    /// the applied duty included): what drives the model-based observer.
+    #[inline]
+    fn model_acceleration(&self, angle: Axes<f64>, rate: Axes<f64>, duty: Axes<f64>) -> Axes<f64> {
+        self.model.angular_acceleration(
+            &RateState {
+                angle,
+                rate,
+                rotor: self.rotor,
+            },
+            &PlantInputs {
+                duty,
+                thrust_scale: Axes::splat(1.0),
+                load_torque: Axes::splat(0.0),
+            },
+        )
     }
 
     /// Forgets the state: the next step initialises from its measurement (after a gap in the
@@ -223,18 +301,29 @@ impl Observer {
         self.initialized = false;
     }
 
-    /// The rate estimates alone (Levant differentiators), so a service can time them.
+    /// The angle and rate estimates alone, so a service can time them: the measured angles
+    /// and Levant differentiators' rates, or the model-based observer's correction.
     #[inline]
-    pub fn estimate_rates(&mut self, m: &Measurement) -> Axes<f64> {
-        let a = self.prev_accel;
-        let r = Axes::new(
-            self.rate_diff.h.step_with_input(m.angle.h, a.h),
-            self.rate_diff.v.step_with_input(m.angle.v, a.v),
-        );
+    pub fn estimate_rates(&mut self, m: &Measurement) -> (Axes<f64>, Axes<f64>) {
+        let (angle, rate) = match &mut self.rates {
+            Rates::Levant(d) => {
+                let a = self.prev_accel;
+                let r = Axes::new(
+                    d.h.step_with_input(m.angle.h, a.h),
+                    d.v.step_with_input(m.angle.v, a.v),
+                );
+                (m.angle, r)
+            }
+            Rates::Model(o) => {
+                let (ah, rh) = o.h.correct(m.angle.h);
+                let (av, rv) = o.v.correct(m.angle.v);
+                (Axes::new(ah, av), Axes::new(rh, rv))
+            }
+        };
         if m.rate.is_finite() {
-            m.rate
+            (m.angle, m.rate)
         } else {
-            r
+            (angle, rate)
         }
     }
 
@@ -269,7 +358,7 @@ impl Observer {
             return (e, 0);
         }
         let t0 = now();
-        let rate = self.estimate_rates(m);
+        let (angle, rate) = self.estimate_rates(m);
         let levant_ns = now().saturating_sub(t0);
         // The duty applied over [t_{k-1}, t_k) was reported with measurement k-1.
         self.rotor = self.rotor.zip(self.rotor_decay, |x, a| a * x)
@@ -277,12 +366,12 @@ impl Observer {
         self.prev_duty = m.applied_duty;
         let reaction = if self.cfg.model_rotor_reaction {
             self.model
-                .rotor_reaction(m.angle.v, self.rotor, m.applied_duty)
+                .rotor_reaction(angle.v, self.rotor, m.applied_duty)
         } else {
             Axes::splat(0.0)
         };
-        let f1 = self.model.f1(m.angle, rate, self.rotor) + reaction;
-        let g1 = self.model.g1(m.angle.v);
+        let f1 = self.model.f1(angle, rate, self.rotor) + reaction;
+        let g1 = self.model.g1(angle.v);
         let input = match (self.cfg.smdo_input, prev_delta1) {
             (SmdoInput::Delta1, Some(d)) if d.is_finite() => d,
             _ => self.prev_thrust,
@@ -292,8 +381,15 @@ impl Observer {
         if self.cfg.rate_model_feedforward {
             self.prev_accel = f1 + g1 * self.prev_thrust;
         }
+        if let Rates::Model(_) = self.rates {
+            let a = self.model_acceleration(angle, rate, m.applied_duty);
+            if let Rates::Model(o) = &mut self.rates {
+                o.h.predict(a.h);
+                o.v.predict(a.v);
+            }
+        }
         let e = Estimate {
-            angle: m.angle,
+            angle,
             rate,
             rotor: self.rotor,
             disturbance,

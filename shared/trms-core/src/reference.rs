@@ -11,6 +11,62 @@ use crate::axes::Axes;
 use crate::lti::{third_order_prefilter, DiscreteLti, LtiError};
 use nalgebra::SVector;
 
+/// Most steps a [`Steps`] sequence holds (fixed storage: the shape is `Copy`).
+pub const MAX_STEPS: usize = 16;
+
+/// A piecewise-constant reference: `levels[i]` from `starts_s[i]` (increasing, the first 0) to
+/// the next start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Steps {
+    starts_s: [f64; MAX_STEPS],
+    levels: [Axes<f64>; MAX_STEPS],
+    count: usize,
+}
+
+impl Steps {
+    /// `None` unless there are 1 to [`MAX_STEPS`] steps, the first at 0 and the starts
+    /// strictly increasing and finite.
+    pub fn new(steps: &[(f64, Axes<f64>)]) -> Option<Self> {
+        let ok = !steps.is_empty()
+            && steps.len() <= MAX_STEPS
+            && steps[0].0 == 0.0
+            && steps.windows(2).all(|w| w[1].0 > w[0].0)
+            && steps.iter().all(|(t, l)| t.is_finite() && l.is_finite());
+        ok.then(|| {
+            let mut s = Self {
+                starts_s: [f64::INFINITY; MAX_STEPS],
+                levels: [Axes::splat(0.0); MAX_STEPS],
+                count: steps.len(),
+            };
+            for (i, (t, l)) in steps.iter().enumerate() {
+                s.starts_s[i] = *t;
+                s.levels[i] = *l;
+            }
+            s
+        })
+    }
+
+    /// Index of the step in force at `t` (the first before 0).
+    fn index(&self, t: f64) -> usize {
+        self.starts_s[..self.count]
+            .partition_point(|&s| s <= t)
+            .saturating_sub(1)
+    }
+
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// `(start, level)` of step `i`.
+    pub fn get(&self, i: usize) -> Option<(f64, Axes<f64>)> {
+        (i < self.count).then(|| (self.starts_s[i], self.levels[i]))
+    }
+}
+
 /// The raw reference.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
@@ -20,20 +76,67 @@ pub enum Shape {
     Sine { freq_hz: f64, amp_rad: Axes<f64> },
     /// A constant set-point.
     Constant { value_rad: Axes<f64> },
+    /// A sequence of set-points.
+    Steps(Steps),
+}
+
+/// The part of the reference a planner may know at one instant: the segment in force, never
+/// the next one. A hold lasts, as far as anyone can tell, for ever; so does a sine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Segment {
+    Hold { level_rad: Axes<f64> },
+    Sine { freq_hz: f64, amp_rad: Axes<f64> },
+}
+
+impl Segment {
+    /// The segment's value at `t` (a hold's level at any `t`).
+    #[inline]
+    pub fn at(&self, t: f64) -> Axes<f64> {
+        match *self {
+            Segment::Hold { level_rad } => level_rad,
+            Segment::Sine { freq_hz, amp_rad } => {
+                amp_rad * (2.0 * std::f64::consts::PI * freq_hz * t).sin()
+            }
+        }
+    }
 }
 
 impl Shape {
     pub fn raw(&self, t: f64) -> Axes<f64> {
+        self.segment(t).1.at(t)
+    }
+
+    /// The segment in force at `t` and its index (which changes exactly when a new segment
+    /// starts).
+    pub fn segment(&self, t: f64) -> (u64, Segment) {
         match *self {
             Shape::Square { freq_hz, amp_rad } => {
+                let half = (2.0 * t * freq_hz).floor();
                 let phase = (t * freq_hz).fract();
                 let s = if phase < 0.5 { 1.0 } else { -1.0 };
-                amp_rad * s
+                (
+                    half.max(0.0) as u64,
+                    Segment::Hold {
+                        level_rad: amp_rad * s,
+                    },
+                )
             }
-            Shape::Sine { freq_hz, amp_rad } => {
-                amp_rad * (2.0 * std::f64::consts::PI * freq_hz * t).sin()
+            Shape::Sine { freq_hz, amp_rad } => (0, Segment::Sine { freq_hz, amp_rad }),
+            Shape::Constant { value_rad } => (
+                0,
+                Segment::Hold {
+                    level_rad: value_rad,
+                },
+            ),
+            Shape::Steps(s) => {
+                let i = s.index(t);
+                (
+                    i as u64,
+                    Segment::Hold {
+                        level_rad: s.levels[i],
+                    },
+                )
             }
-            Shape::Constant { value_rad } => value_rad,
         }
     }
 
@@ -83,6 +186,12 @@ impl ReferenceGenerator {
             state: Axes::splat(SVector::zeros()),
             next_k: 0,
         })
+    }
+
+    /// The segment of the raw reference in force at tick `k` (what a planner may know).
+    #[inline]
+    pub fn segment(&self, k: u64) -> (u64, Segment) {
+        self.shape.segment(k as f64 * self.dt)
     }
 
     /// Starts the prefilter at rest at `angle` (the rig's measured angles), at tick `k`.
@@ -148,6 +257,25 @@ mod tests {
         assert_eq!(s.raw(19.999), Axes::new(0.5, 0.2));
         assert_eq!(s.raw(20.0), Axes::new(-0.5, -0.2));
         assert_eq!(s.raw(40.0), Axes::new(0.5, 0.2));
+    }
+
+    #[test]
+    fn segments_change_exactly_at_the_steps() {
+        let sq = Shape::Square {
+            freq_hz: 0.025,
+            amp_rad: Axes::new(0.5, 0.2),
+        };
+        assert_eq!(sq.segment(19.999).0, 0);
+        assert_eq!(sq.segment(20.0).0, 1);
+        assert_eq!(sq.segment(45.0).0, 2);
+        let st = Steps::new(&[(0.0, Axes::new(0.1, 0.0)), (3.0, Axes::new(-0.2, 0.1))]).unwrap();
+        let sh = Shape::Steps(st);
+        assert_eq!(sh.raw(2.999), Axes::new(0.1, 0.0));
+        assert_eq!(sh.segment(3.0), (1, Segment::Hold { level_rad: Axes::new(-0.2, 0.1) }));
+        assert_eq!(sh.raw(100.0), Axes::new(-0.2, 0.1));
+        assert!(Steps::new(&[]).is_none());
+        assert!(Steps::new(&[(1.0, Axes::splat(0.0))]).is_none());
+        assert!(Steps::new(&[(0.0, Axes::splat(0.0)), (0.0, Axes::splat(1.0))]).is_none());
     }
 
     #[test]

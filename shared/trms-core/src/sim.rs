@@ -17,6 +17,7 @@ use crate::indices::{IndexAccumulator, Indices};
 use crate::lti::LtiError;
 use crate::model::RateState;
 use crate::observer::{Estimate, Observer};
+use crate::plan::Planner;
 use crate::plant::{Measurement, Plant, Sensor};
 use crate::reference::{RefSample, ReferenceGenerator};
 use crate::scenario::Scenario;
@@ -72,14 +73,26 @@ pub fn build_loop(
     let dt = cfg.loop_.dt();
     let reference =
         ReferenceGenerator::new(scenario.shape, cfg.reference.prefilter_omega_rad_s, dt)?;
-    let law = match law {
+    let control_law = match law {
         LawKind::SmdoSmc => {
-            ControlLaw::SmdoSmc(SmdoSmc::new(model, cfg.actuator, cfg.smdo_smc, dt))
+            ControlLaw::SmdoSmc(SmdoSmc::new(
+                model,
+                cfg.actuator,
+                cfg.smdo_smc,
+                cfg.observer.model_rotor_reaction,
+                dt,
+            )?)
         }
         LawKind::Pid => ControlLaw::Pid(Pid::new(model, cfg.actuator, cfg.pid, dt)),
         LawKind::Smc => ControlLaw::Smc(Smc::new(model, cfg.actuator, cfg.smc, dt)),
     };
-    Ok((observer, Controller::new(reference, law)))
+    let controller = Controller::new(reference, control_law);
+    let controller = if law == LawKind::SmdoSmc && cfg.plan.enabled {
+        controller.with_planner(Planner::new(model, cfg.actuator, &cfg.plan, dt))
+    } else {
+        controller
+    };
+    Ok((observer, controller))
 }
 
 /// One row of `trajectory.csv`: the schema shared by `trms sim` and the logger service, so

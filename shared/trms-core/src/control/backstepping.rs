@@ -2,45 +2,127 @@
 //! first-order rotor lags, shared by the SMDO-SMC and the classical SMC baseline.
 //!
 //! `z = delta1 - rho1(x3)`, `u = g2^-1 (-f2 + J1^-1 (delta1' + w g1^T s + K3 z))`, with
-//! `delta1'` from a first-order Levant differentiator, then limited and clamped. A
+//! `delta1'` from a first-order Levant differentiator (the paper), then limited and clamped. A
 //! discontinuous `delta1` (a sign function in it) makes `delta1'` spike, which is exactly the
 //! chattering the SMDO removes.
+//!
+//! With a plan, `delta1` is the planned thrust `rho1(x3_plan)` plus a correction, and only the
+//! correction is differentiated: the plan's thrust rate is known exactly, so on the plan the
+//! law returns the planned duty. The correction's derivative comes from the Levant
+//! differentiator or, optionally, from a linear filter `w^2 s / (s + w)^2` (no sample-rate
+//! switching: the Levant differentiator's own chatter, about `1.1 L T / J1` of duty per
+//! second, is then gone).
 
 use super::{ActuatorLimits, ThrustMap};
 use crate::axes::Axes;
 use crate::levant::Levant1;
+use crate::lti::{second_order_lowpass, DiscreteLti, LtiError};
 use crate::observer::Estimate;
+use nalgebra::SVector;
+use serde::{Deserialize, Serialize};
+
+/// How `delta1'` (or, with a plan, its correction's derivative) is estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Delta1Derivative {
+    /// First-order Levant differentiator (paper eq. 57), Lipschitz constant `delta1_lipschitz`.
+    #[default]
+    Levant,
+    /// Critically damped linear filter of bandwidth `delta1_filter_rad_s`.
+    Linear,
+}
+
+/// The estimator of one law, per axis.
+#[derive(Debug, Clone)]
+enum Slope {
+    Levant(Axes<Levant1>),
+    Linear {
+        filter: Axes<DiscreteLti<2>>,
+        state: Axes<SVector<f64, 2>>,
+    },
+}
+
+impl Slope {
+    fn reset(&mut self, f: Axes<f64>) {
+        match self {
+            Slope::Levant(d) => {
+                d.h.reset(f.h, 0.0);
+                d.v.reset(f.v, 0.0);
+            }
+            Slope::Linear { state, .. } => *state = f.map(|x| SVector::from([x, 0.0])),
+        }
+    }
+
+    #[inline]
+    fn step(&mut self, f: Axes<f64>) -> Axes<f64> {
+        match self {
+            Slope::Levant(d) => Axes::new(d.h.step(f.h), d.v.step(f.v)),
+            Slope::Linear { filter, state } => {
+                filter.h.step(&mut state.h, f.h);
+                filter.v.step(&mut state.v, f.v);
+                Axes::new(state.h[1], state.v[1])
+            }
+        }
+    }
+}
+
+/// The backstepping's gains and its derivative estimator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BacksteppingGains {
+    pub k3: Axes<f64>,
+    pub cross_weight: f64,
+    pub derivative: Delta1Derivative,
+    /// Bound on `|delta1''|` (N/s^2) for the Levant differentiator.
+    pub delta1_lipschitz: Axes<f64>,
+    /// Bandwidth of the linear derivative filter, rad/s.
+    pub delta1_filter_rad_s: Axes<f64>,
+}
 
 #[derive(Debug, Clone)]
 pub struct Backstepping {
     pub map: ThrustMap,
     k3: Axes<f64>,
     cross_weight: f64,
-    delta1_diff: Axes<Levant1>,
+    slope: Slope,
 }
 
 impl Backstepping {
-    /// `delta1_lipschitz` bounds `|delta1''|` (N/s^2) for its differentiator.
-    pub fn new(
-        map: ThrustMap,
-        k3: Axes<f64>,
-        delta1_lipschitz: Axes<f64>,
-        cross_weight: f64,
-        dt: f64,
-    ) -> Self {
-        let d = |l: f64| Levant1::new(l, dt);
-        Self {
+    pub fn new(map: ThrustMap, gains: BacksteppingGains, dt: f64) -> Result<Self, LtiError> {
+        let slope = match gains.derivative {
+            Delta1Derivative::Levant => {
+                let d = |l: f64| Levant1::new(l, dt);
+                Slope::Levant(Axes::new(
+                    d(gains.delta1_lipschitz.h),
+                    d(gains.delta1_lipschitz.v),
+                ))
+            }
+            Delta1Derivative::Linear => {
+                let f = |w: f64| {
+                    let (a, b) = second_order_lowpass(w);
+                    DiscreteLti::zoh(a, b, dt)
+                };
+                Slope::Linear {
+                    filter: Axes::new(
+                        f(gains.delta1_filter_rad_s.h)?,
+                        f(gains.delta1_filter_rad_s.v)?,
+                    ),
+                    state: Axes::splat(SVector::zeros()),
+                }
+            }
+        };
+        Ok(Self {
             map,
-            k3,
-            cross_weight,
-            delta1_diff: Axes::new(d(delta1_lipschitz.h), d(delta1_lipschitz.v)),
-        }
+            k3: gains.k3,
+            cross_weight: gains.cross_weight,
+            slope,
+        })
     }
 
-    /// Starts the differentiator at `delta1` with zero slope (bumpless).
-    pub fn reset(&mut self, delta1: Axes<f64>) {
-        self.delta1_diff.h.reset(delta1.h, 0.0);
-        self.delta1_diff.v.reset(delta1.v, 0.0);
+    /// Starts the derivative estimator at `delta1` (less the planned thrust, with a plan) with
+    /// zero slope (bumpless).
+    pub fn reset(&mut self, delta1: Axes<f64>, planned_thrust: Option<Axes<f64>>) {
+        self.slope
+            .reset(delta1 - planned_thrust.unwrap_or(Axes::splat(0.0)));
     }
 
     /// `g1` with `cos(pitch)` bounded below, so its inverse never divides by zero.
@@ -56,13 +138,19 @@ impl Backstepping {
     }
 
     /// Duty for desired thrust `delta1`; `surface` is the outer loop's sliding variable
-    /// (the `g1^T sigma` cross term).
+    /// (the `g1^T sigma` cross term); `planned` the plan's thrust and thrust rate, if any.
     #[inline]
-    pub fn step(&mut self, est: &Estimate, delta1: Axes<f64>, surface: Axes<f64>) -> Axes<f64> {
-        let delta1_dot = Axes::new(
-            self.delta1_diff.h.step(delta1.h),
-            self.delta1_diff.v.step(delta1.v),
-        );
+    pub fn step(
+        &mut self,
+        est: &Estimate,
+        delta1: Axes<f64>,
+        surface: Axes<f64>,
+        planned: Option<(Axes<f64>, Axes<f64>)>,
+    ) -> Axes<f64> {
+        let delta1_dot = match planned {
+            Some((thrust, thrust_rate)) => thrust_rate + self.slope.step(delta1 - thrust),
+            None => self.slope.step(delta1),
+        };
         let m = &self.map.model;
         let rho1 = m.thrust(est.rotor);
         let j1 = self.map.guarded_slope(est.rotor);

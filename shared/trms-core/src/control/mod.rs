@@ -17,7 +17,9 @@ pub mod smc;
 pub mod smdo_smc;
 
 use crate::axes::Axes;
+use crate::model::RateState;
 use crate::observer::Estimate;
+use crate::plan::{PlanSample, Planner};
 use crate::reference::{RefSample, ReferenceGenerator};
 use serde::{Deserialize, Serialize};
 
@@ -79,29 +81,34 @@ pub enum ControlLaw {
 }
 
 impl ControlLaw {
-    /// Bumpless (re)start from the current estimate.
-    pub fn reset(&mut self, est: &Estimate, r: &RefSample) {
+    /// Bumpless (re)start from the current estimate; `plan` is the tick's plan, if any.
+    pub fn reset(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) {
         match self {
-            ControlLaw::SmdoSmc(c) => c.reset(est, r),
+            ControlLaw::SmdoSmc(c) => c.reset(est, r, plan),
             ControlLaw::Pid(c) => c.reset(est, r),
             ControlLaw::Smc(c) => c.reset(est, r),
         }
     }
+    /// One tick; only the SMDO-SMC uses a plan's feed-forward.
     #[inline]
-    pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
+    pub fn step(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) -> Command {
         match self {
-            ControlLaw::SmdoSmc(c) => c.step(est, r),
+            ControlLaw::SmdoSmc(c) => c.step(est, r, plan),
             ControlLaw::Pid(c) => c.step(est, r),
             ControlLaw::Smc(c) => c.step(est, r),
         }
     }
 }
 
-/// A law with its reference: the whole controller of one tick.
+/// A law with its reference (and, optionally, the plan that replaces the prefiltered
+/// reference and feeds its duty forward): the whole controller of one tick.
 #[derive(Debug, Clone)]
 pub struct Controller {
     pub reference: ReferenceGenerator,
     pub law: ControlLaw,
+    planner: Option<Planner>,
+    /// The plan of the last tick (with a planner).
+    last_plan: Option<PlanSample>,
     started: bool,
 }
 
@@ -110,8 +117,25 @@ impl Controller {
         Self {
             reference,
             law,
+            planner: None,
+            last_plan: None,
             started: false,
         }
+    }
+
+    /// The same controller tracking `planner`'s plan instead of the prefiltered reference.
+    pub fn with_planner(mut self, planner: Planner) -> Self {
+        self.planner = Some(planner);
+        self
+    }
+
+    pub fn has_planner(&self) -> bool {
+        self.planner.is_some()
+    }
+
+    /// The plan of the last tick, if this controller plans: its duty is the feed-forward.
+    pub fn last_plan(&self) -> Option<&PlanSample> {
+        self.last_plan.as_ref()
     }
 
     /// Forgets all state: the next step initialises from its estimate (used after a restart
@@ -125,13 +149,34 @@ impl Controller {
     pub fn step(&mut self, k: u64, est: &Estimate) -> (RefSample, Command) {
         if !self.started {
             self.reference.reset(est.angle, k);
+            if let Some(p) = &mut self.planner {
+                let x = RateState {
+                    angle: est.angle,
+                    rate: est.rate,
+                    rotor: est.rotor,
+                };
+                // The observer starts the rotor states at the duty applied now.
+                p.reset(k, &x, est.rotor, self.reference.segment(k));
+            }
         }
-        let r = self.reference.sample(k);
+        let mut r = self.reference.sample(k);
+        let plan = match &mut self.planner {
+            Some(p) => {
+                let reference = &self.reference;
+                let s = p.sample(k, |kk| reference.segment(kk));
+                r.pos = s.angle;
+                r.vel = s.rate;
+                r.acc = s.accel;
+                Some(s)
+            }
+            None => None,
+        };
+        self.last_plan = plan;
         if !self.started {
-            self.law.reset(est, &r);
+            self.law.reset(est, &r, plan.as_ref());
             self.started = true;
         }
-        (r, self.law.step(est, &r))
+        (r, self.law.step(est, &r, plan.as_ref()))
     }
 }
 

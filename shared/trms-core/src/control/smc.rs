@@ -6,7 +6,7 @@
 //! spike in the duty. That is the chattering the SMDO-SMC avoids by rejecting disturbances
 //! with a filtered estimate instead of a switching term.
 
-use super::backstepping::Backstepping;
+use super::backstepping::{Backstepping, BacksteppingGains, Delta1Derivative};
 use super::{ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
 use crate::levant::sgn;
@@ -49,8 +49,15 @@ pub struct Smc {
 impl Smc {
     pub fn new(model: Model, limits: ActuatorLimits, cfg: SmcConfig, dt: f64) -> Self {
         let map = ThrustMap::new(model, limits);
+        let gains = BacksteppingGains {
+            k3: cfg.k3,
+            cross_weight: 0.0,
+            derivative: Delta1Derivative::Levant,
+            delta1_lipschitz: cfg.delta1_lipschitz,
+            delta1_filter_rad_s: Axes::splat(1.0),
+        };
         Self {
-            back: Backstepping::new(map, cfg.k3, cfg.delta1_lipschitz, 0.0, dt),
+            back: Backstepping::new(map, gains, dt).expect("the Levant differentiator has no filter to design"),
             cfg,
             model,
         }
@@ -68,13 +75,13 @@ impl Smc {
 
     pub fn reset(&mut self, est: &Estimate, r: &RefSample) {
         let (delta1, _) = self.virtual_control(est, r);
-        self.back.reset(delta1);
+        self.back.reset(delta1, None);
     }
 
     #[inline]
     pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
         let (delta1, s) = self.virtual_control(est, r);
-        let duty = self.back.step(est, delta1, s);
+        let duty = self.back.step(est, delta1, s, None);
         Command {
             duty,
             delta1,

@@ -16,11 +16,13 @@
 //! - `J1` is evaluated inside the monotone duty range and bounded below; `cos(pitch)` in
 //!   `g1` is bounded below, so nothing divides by zero.
 
-use super::backstepping::Backstepping;
+use super::backstepping::{Backstepping, BacksteppingGains, Delta1Derivative};
 use super::{integrate_unless_saturated, saturation, ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
+use crate::lti::LtiError;
 use crate::model::Model;
 use crate::observer::Estimate;
+use crate::plan::PlanSample;
 use crate::reference::RefSample;
 use serde::{Deserialize, Serialize};
 
@@ -39,10 +41,29 @@ pub struct SmdoSmcConfig {
     pub cross_weight: f64,
     /// Clip delta1 to the thrust range the limited actuator can produce.
     pub clip_delta1: bool,
+    /// How `delta1'` is estimated (with a plan: the derivative of delta1's correction).
+    pub delta1_derivative: Delta1Derivative,
+    /// Bandwidth of the linear derivative filter, rad/s.
+    pub delta1_filter_rad_s: Axes<f64>,
 }
 
 impl Default for SmdoSmcConfig {
+    /// The gains for tracking the plan (see docs/control.md for how they were chosen).
     fn default() -> Self {
+        Self {
+            lambda: Axes::splat(0.3),
+            k3: Axes::splat(3.0),
+            delta1_derivative: Delta1Derivative::Linear,
+            delta1_filter_rad_s: Axes::splat(5.0),
+            ..Self::paper()
+        }
+    }
+}
+
+impl SmdoSmcConfig {
+    /// The paper's law as tuned without a plan (prefiltered reference, Levant differentiator
+    /// for `delta1'`).
+    pub fn paper() -> Self {
         Self {
             lambda: Axes::new(1.75, 1.05),
             k2: Axes::new(0.137, 0.168),
@@ -50,6 +71,8 @@ impl Default for SmdoSmcConfig {
             delta1_lipschitz: Axes::new(0.493, 0.209),
             cross_weight: 0.167,
             clip_delta1: true,
+            delta1_derivative: Delta1Derivative::Levant,
+            delta1_filter_rad_s: Axes::splat(5.0),
         }
     }
 }
@@ -63,28 +86,60 @@ pub struct SmdoSmc {
     int_e: Axes<f64>,
     /// `e'(0) + 2 Lambda e(0)`, subtracted so that sigma(0) = 0.
     sigma_offset: Axes<f64>,
+    /// Whether the observer models the rotor reactions (`observer.model_rotor_reaction`).
+    observer_models_reaction: bool,
 }
 
 impl SmdoSmc {
-    pub fn new(model: Model, limits: ActuatorLimits, cfg: SmdoSmcConfig, dt: f64) -> Self {
+    /// `observer_models_reaction`: whether the observer models the rotor reactions (and its
+    /// SMDO estimates only the rest of the disturbance).
+    pub fn new(
+        model: Model,
+        limits: ActuatorLimits,
+        cfg: SmdoSmcConfig,
+        observer_models_reaction: bool,
+        dt: f64,
+    ) -> Result<Self, LtiError> {
         let map = ThrustMap::new(model, limits);
-        Self {
-            back: Backstepping::new(map, cfg.k3, cfg.delta1_lipschitz, cfg.cross_weight, dt),
+        let gains = BacksteppingGains {
+            k3: cfg.k3,
+            cross_weight: cfg.cross_weight,
+            derivative: cfg.delta1_derivative,
+            delta1_lipschitz: cfg.delta1_lipschitz,
+            delta1_filter_rad_s: cfg.delta1_filter_rad_s,
+        };
+        Ok(Self {
+            back: Backstepping::new(map, gains, dt)?,
             cfg,
             model,
             dt,
             int_e: Axes::splat(0.0),
             sigma_offset: Axes::splat(0.0),
-        }
+            observer_models_reaction,
+        })
     }
 
-    pub fn reset(&mut self, est: &Estimate, r: &RefSample) {
+    pub fn reset(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
         self.int_e = Axes::splat(0.0);
         self.sigma_offset = ed + self.cfg.lambda * e * 2.0;
-        let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0));
-        self.back.reset(delta1);
+        let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0), self.reaction(est, plan));
+        self.back.reset(delta1, plan.map(|p| p.thrust));
+    }
+
+    /// The rotor reaction accelerations the law treats as known. When the observer models
+    /// them (its SMDO then estimates the rest of `d` only), the law takes the plan's: the
+    /// reactions follow the other rotor's duty within a tick, and feeding back the estimated
+    /// ones couples the two axes' duties through the one-sample delay (a fast tail transient
+    /// asks the slow main rotor for thrust at once). Without a plan: the estimate's (zero
+    /// unless modelled), as the paper's law.
+    #[inline]
+    fn reaction(&self, est: &Estimate, plan: Option<&PlanSample>) -> Axes<f64> {
+        match plan {
+            Some(p) if self.observer_models_reaction => p.reaction,
+            _ => est.reaction,
+        }
     }
 
     #[inline]
@@ -95,9 +150,10 @@ impl SmdoSmc {
         e: Axes<f64>,
         ed: Axes<f64>,
         sigma: Axes<f64>,
+        reaction: Axes<f64>,
     ) -> Axes<f64> {
         let lam = self.cfg.lambda;
-        let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
+        let f1 = self.model.f1(est.angle, est.rate, est.rotor) + reaction;
         let g1 = self.back.guarded_g1(est.angle.v);
         let raw =
             (r.acc + lam * ed * 2.0 + lam * lam * e - f1 + est.disturbance + self.cfg.k2 * sigma)
@@ -109,14 +165,17 @@ impl SmdoSmc {
         }
     }
 
+    /// One tick; with a plan, `r` is the plan's state and its thrust is fed forward.
     #[inline]
-    pub fn step(&mut self, est: &Estimate, r: &RefSample) -> Command {
+    pub fn step(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) -> Command {
         let lam = self.cfg.lambda;
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
-        let delta1 = self.virtual_control(est, r, e, ed, sigma);
-        let duty = self.back.step(est, delta1, sigma);
+        let delta1 = self.virtual_control(est, r, e, ed, sigma, self.reaction(est, plan));
+        let duty = self
+            .back
+            .step(est, delta1, sigma, plan.map(|p| (p.thrust, p.thrust_rate)));
         // The integral term for the next tick, frozen where the command is saturated.
         self.int_e = integrate_unless_saturated(
             self.int_e,

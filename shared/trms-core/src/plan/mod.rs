@@ -1,0 +1,376 @@
+//! The feed-forward through the rotor lag: a model-predictive plan of the whole state and the
+//! duty, which the SMDO-SMC takes as its reference and feed-forward.
+//!
+//! The feedback laws cannot anticipate the seconds the main rotor needs (T_mr = 1.43 s, and
+//! near hover its thrust rises by at most ~0.05 N/s). The planner can: it runs the controller's
+//! model of the rig (the full coupled momentum form, rotor reactions included) forward from
+//! where the rig was when the run (or the current reference segment) started, under duties it
+//! chooses by optimal control over a 4 s horizon (see [`solve`]): the sampled error index with
+//! a total-variation price on the duty, within the duty limits. The plan knows the current
+//! segment of the reference only (a hold's level, or the sine), never the next.
+//!
+//! Timing, all decided by the tick count alone (so the multi-process stack reproduces the
+//! simulation bit for bit): the plan advances one tick per tick. Its duty is linear within
+//! blocks of `block_s`; during each block exactly one unit of one real-time iteration runs per
+//! tick (fixed, bounded work: see [`solve`]), optimising the knots that follow the block, and
+//! its result is adopted at the block's end. A new segment restarts the block clock: its first
+//! block ramps to the new level's hover duty while the first iteration for it runs. No
+//! thread, no clock, no allocation.
+
+pub mod qp;
+pub mod solve;
+
+use crate::axes::Axes;
+use crate::control::{ActuatorLimits, ThrustMap};
+use crate::model::{Model, PlantInputs, RateState};
+use crate::reference::Segment;
+use serde::{Deserialize, Serialize};
+use solve::{duty_at, shift, Solve, Weights, KNOTS, NK, SETUP_UNITS};
+
+/// The `[plan]` section.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlanConfig {
+    /// Plan through the rotor lag and feed the plan forward (SMDO-SMC only); off: the paper's
+    /// law on the prefiltered reference.
+    pub enabled: bool,
+    /// Length of a duty block (one optimisation per block), s: a whole number of control
+    /// periods, at least as many as one iteration has units.
+    pub block_s: f64,
+    /// Weight of each axis' absolute angle error.
+    pub angle_weight: Axes<f64>,
+    /// Price of duty variation per axis (per unit of total variation).
+    pub duty_rate_weight: Axes<f64>,
+    /// Errors below this are weighted as if this large, rad.
+    pub angle_floor_rad: f64,
+    /// Duty steps below this are priced as if this large.
+    pub duty_floor: f64,
+    /// Projected Newton iterations of each QP.
+    pub qp_iterations: u32,
+}
+
+impl Default for PlanConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            block_s: 0.1,
+            angle_weight: Axes::new(4.0, 1.0),
+            duty_rate_weight: Axes::new(1.0, 10.0),
+            angle_floor_rad: 0.02,
+            duty_floor: 0.05,
+            qp_iterations: 8,
+        }
+    }
+}
+
+impl PlanConfig {
+    /// Units of work of one iteration: one per tick, so a block needs at least this many.
+    pub fn units(&self) -> usize {
+        SETUP_UNITS + self.qp_iterations as usize
+    }
+}
+
+/// The plan at one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlanSample {
+    pub angle: Axes<f64>,
+    pub rate: Axes<f64>,
+    /// Angular acceleration, rad/s^2 (the whole model's, rotor reactions included).
+    pub accel: Axes<f64>,
+    /// Filtered rotor inputs x3, duty.
+    pub rotor: Axes<f64>,
+    /// The planned duty of this tick.
+    pub duty: Axes<f64>,
+    /// `rho1(x3)` and its time derivative along the plan, N and N/s.
+    pub thrust: Axes<f64>,
+    pub thrust_rate: Axes<f64>,
+    /// The rotor reaction accelerations along the plan (the part of `accel` outside the
+    /// control model's `f1 + g1 rho1`), rad/s^2.
+    pub reaction: Axes<f64>,
+}
+
+/// The planner of one loop.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    model: Model,
+    map: ThrustMap,
+    weights: Weights,
+    dt: f64,
+    block_ticks: u64,
+    /// Plan state (momentum form) at tick `next_k`.
+    x: [f64; 6],
+    next_k: u64,
+    /// The block now running: its first tick and duty ramp.
+    block_k: u64,
+    u_cur: Axes<f64>,
+    u_next: Axes<f64>,
+    /// Knots after the block (see [`solve`]).
+    z: [Axes<f64>; NK],
+    segment_index: u64,
+    segment: Segment,
+    solve: Box<Solve>,
+    started: bool,
+}
+
+impl Planner {
+    pub fn new(model: Model, limits: ActuatorLimits, cfg: &PlanConfig, dt: f64) -> Self {
+        let block_ticks = (cfg.block_s / dt).round().max(1.0) as u64;
+        Self {
+            map: ThrustMap::new(model, limits),
+            weights: Weights {
+                angle: cfg.angle_weight,
+                duty_rate: cfg.duty_rate_weight,
+                angle_floor_rad: cfg.angle_floor_rad,
+                duty_floor: cfg.duty_floor,
+                duty_min: limits.duty_min,
+                duty_max: limits.duty_max,
+                qp_iterations: cfg.qp_iterations as usize,
+            },
+            model,
+            dt,
+            block_ticks,
+            x: [0.0; 6],
+            next_k: 0,
+            block_k: 0,
+            u_cur: Axes::splat(0.0),
+            u_next: Axes::splat(0.0),
+            z: [Axes::splat(0.0); NK],
+            segment_index: 0,
+            segment: Segment::Hold {
+                level_rad: Axes::splat(0.0),
+            },
+            solve: Box::new(Solve::new(block_ticks as f64 * dt)),
+            started: false,
+        }
+    }
+
+    /// Forgets the plan: the next [`Planner::sample`] starts one from its estimate.
+    pub fn restart(&mut self) {
+        self.started = false;
+    }
+
+    /// Starts the plan at tick `k` from the rig's estimated state, duty `duty` applied now.
+    pub fn reset(&mut self, k: u64, state: &RateState, duty: Axes<f64>, segment: (u64, Segment)) {
+        self.x = self.model.momentum_state(state).to_array();
+        self.next_k = k;
+        self.u_next = self.limits_clamp(duty);
+        self.segment_index = segment.0;
+        self.segment = segment.1;
+        self.new_block(k);
+        self.started = true;
+    }
+
+    pub fn is_started(&self) -> bool {
+        self.started
+    }
+
+    /// The plan at tick `k` within `segment` (the reference's segment in force at `k`). Ticks
+    /// come in order; missed ticks are stepped through, so the plan never depends on timing.
+    #[inline]
+    pub fn sample(&mut self, k: u64, segment: impl Fn(u64) -> (u64, Segment)) -> PlanSample {
+        while self.next_k < k {
+            self.tick(segment(self.next_k));
+        }
+        let out = self.current(segment(k));
+        if self.next_k == k {
+            self.tick_after_sample();
+        }
+        out
+    }
+
+    /// Tick `next_k` without output (catching up).
+    fn tick(&mut self, segment: (u64, Segment)) {
+        self.current(segment);
+        self.tick_after_sample();
+    }
+
+    /// Handles block and segment boundaries at `next_k` and returns the plan there.
+    fn current(&mut self, segment: (u64, Segment)) -> PlanSample {
+        let k = self.next_k;
+        if segment.0 != self.segment_index || segment.1 != self.segment {
+            self.u_next = self.duty_at_tick(k);
+            self.segment_index = segment.0;
+            self.segment = segment.1;
+            self.new_block(k);
+        } else if k == self.block_k + self.block_ticks {
+            self.adopt(k);
+        }
+        self.output(k)
+    }
+
+    /// One unit of the running iteration, then the plan state one tick on.
+    fn tick_after_sample(&mut self) {
+        let k = self.next_k;
+        self.solve.unit(&self.model, &self.weights);
+        let (u0, u1) = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
+        self.x = solve::simulate_block(&self.model, &self.x, u0, u1, self.dt, 1);
+        self.next_k = k + 1;
+    }
+
+    /// Duty at tick `k` within the running block (linear from `u_cur` to `u_next`).
+    #[inline]
+    fn duty_at_tick(&self, k: u64) -> Axes<f64> {
+        let a = (k - self.block_k) as f64 / self.block_ticks as f64;
+        self.u_cur + (self.u_next - self.u_cur) * a.min(1.0)
+    }
+
+    /// A block ends: its iteration's knots become the plan.
+    fn adopt(&mut self, k: u64) {
+        let z = if self.solve.is_ready() {
+            self.solve.result()
+        } else {
+            self.z
+        };
+        self.u_cur = self.u_next;
+        self.u_next = duty_at(1, self.u_cur, &z);
+        self.z = shift(self.u_cur, &z);
+        self.block_k = k;
+        self.begin_iteration(k);
+    }
+
+    /// A new segment (or the start): the block clock restarts at `k`, this first block ramps
+    /// from the duty now to the new level's hover duty, and the knots start there too.
+    fn new_block(&mut self, k: u64) {
+        self.u_cur = self.u_next;
+        self.block_k = k;
+        let t_end = (k + self.block_ticks) as f64 * self.dt;
+        let hover = self.hover_duty(self.segment.at(t_end));
+        self.u_next = hover;
+        self.z = [hover; NK];
+        self.begin_iteration(k);
+    }
+
+    fn begin_iteration(&mut self, k: u64) {
+        let t0 = (k + self.block_ticks) as f64 * self.dt;
+        self.solve
+            .begin(self.x, self.u_cur, self.u_next, self.z, t0, self.segment);
+    }
+
+    /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
+    /// balances gravity there.
+    fn hover_duty(&self, angle: Axes<f64>) -> Axes<f64> {
+        let f = self.model.hover_thrust(angle.v);
+        Axes::new(0.0, self.map.inverse(Axes::new(0.0, f)).v)
+    }
+
+    fn limits_clamp(&self, u: Axes<f64>) -> Axes<f64> {
+        self.map.limits.clamp(u.map(|x| if x.is_finite() { x } else { 0.0 }))
+    }
+
+    fn output(&self, k: u64) -> PlanSample {
+        let m = &self.model;
+        let st = m.rate_state(&crate::model::MomentumState::from_array(&self.x));
+        let duty = self.duty_at_tick(k);
+        let inp = PlantInputs {
+            duty,
+            thrust_scale: Axes::splat(1.0),
+            load_torque: Axes::splat(0.0),
+        };
+        let slope = m.thrust_slope(st.rotor);
+        let reaction = m.rotor_reaction(st.angle.v, st.rotor, duty);
+        PlanSample {
+            angle: st.angle,
+            rate: st.rate,
+            accel: m.angular_acceleration(&st, &inp),
+            rotor: st.rotor,
+            duty,
+            thrust: m.thrust(st.rotor),
+            thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
+            reaction,
+        }
+    }
+}
+
+/// Compile-time check that the knots fit the horizon the solver assumes.
+const _: () = assert!(KNOTS[NK - 1] == solve::BLOCKS);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::Shape;
+
+    fn planner() -> Planner {
+        Planner::new(
+            Model::default(),
+            ActuatorLimits::default(),
+            &PlanConfig::default(),
+            1e-3,
+        )
+    }
+
+    /// Runs a plan over a shape from `x0`; returns the samples.
+    fn run(shape: Shape, x0: RateState, seconds: f64) -> Vec<PlanSample> {
+        let mut p = planner();
+        let dt = 1e-3;
+        let seg = |k: u64| shape.segment(k as f64 * dt);
+        p.reset(0, &x0, Axes::splat(0.0), seg(0));
+        (0..=(seconds / dt) as u64).map(|k| p.sample(k, seg)).collect()
+    }
+
+    #[test]
+    fn the_block_holds_an_iteration() {
+        let c = PlanConfig::default();
+        assert!(c.units() as f64 <= c.block_s / 1e-3, "{} units", c.units());
+    }
+
+    /// From the paper's start (pitch -0.5, rotors at rest) to a hold at (0.5, 0.2): the plan
+    /// gets there, stays within the duty limits, and its duty and state are consistent.
+    #[test]
+    fn a_plan_reaches_a_hold_within_the_limits() {
+        let shape = Shape::Constant {
+            value_rad: Axes::new(0.5, 0.2),
+        };
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.5),
+            ..Default::default()
+        };
+        let s = run(shape, x0, 15.0);
+        let lim = ActuatorLimits::default();
+        assert!(s.iter().all(|p| p.duty.h >= lim.duty_min.h - 1e-12
+            && p.duty.h <= lim.duty_max.h + 1e-12
+            && p.duty.v >= lim.duty_min.v - 1e-12
+            && p.duty.v <= lim.duty_max.v + 1e-12));
+        let last = s.last().unwrap();
+        assert!(
+            (last.angle.h - 0.5).abs() < 0.01 && (last.angle.v - 0.2).abs() < 0.01,
+            "{last:?}"
+        );
+        // The plan's rotor state follows its duty through the rotor lag.
+        let t = Model::default().rotor_time_constant();
+        for w in s.windows(2).skip(1000).step_by(997) {
+            let d = (w[1].rotor - w[0].rotor) / 1e-3;
+            let want = (w[0].duty - w[0].rotor) / t;
+            assert!((d.v - want.v).abs() < 0.01 && (d.h - want.h).abs() < 0.02);
+        }
+        // Its acceleration is the derivative of its rate.
+        for w in s.windows(2).step_by(1001) {
+            let d = (w[1].rate - w[0].rate) / 1e-3;
+            assert!((d.v - w[0].accel.v).abs() < 0.02, "{d:?} vs {:?}", w[0].accel);
+        }
+    }
+
+    /// The same plan however the ticks arrive: a gap is stepped through.
+    #[test]
+    fn a_gap_gives_the_same_plan() {
+        let shape = Shape::Square {
+            freq_hz: 0.1,
+            amp_rad: Axes::new(0.3, 0.1),
+        };
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.2),
+            ..Default::default()
+        };
+        let dt = 1e-3;
+        let seg = |k: u64| shape.segment(k as f64 * dt);
+        let mut a = planner();
+        let mut b = planner();
+        a.reset(0, &x0, Axes::splat(0.0), seg(0));
+        b.reset(0, &x0, Axes::splat(0.0), seg(0));
+        for k in 0..6000 {
+            a.sample(k, seg);
+        }
+        b.sample(0, seg);
+        b.sample(4999, seg);
+        assert_eq!(a.sample(6000, seg), b.sample(6000, seg));
+    }
+}

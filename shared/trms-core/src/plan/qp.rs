@@ -1,0 +1,191 @@
+//! A small dense box-constrained quadratic program, `min 1/2 z'Hz + g'z, lo <= z <= hi`, solved
+//! by projected Newton iterations (Bertsekas 1982): fix the variables at a bound whose
+//! gradient pushes outward, take the Newton step on the others (Cholesky of their block of
+//! `H`), project it onto the box and halve it until the objective decreases.
+//!
+//! Fixed-size storage and a caller-chosen number of iterations, one per call of
+//! [`BoxQp::iterate`], so the planner can spread a solve over control ticks with a bounded cost
+//! per tick. `H` must be symmetric positive definite (the planner's duty-rate penalty makes
+//! it so); an iteration that cannot factor its block stops the solve where it is.
+
+/// The problem and the iterate. `N` variables.
+#[derive(Debug, Clone)]
+pub struct BoxQp<const N: usize> {
+    pub h: [[f64; N]; N],
+    pub g: [f64; N],
+    pub lo: [f64; N],
+    pub hi: [f64; N],
+    /// The iterate, always inside the box.
+    pub z: [f64; N],
+    /// Set when an iteration made no progress: later iterations return at once.
+    pub done: bool,
+    // Scratch for the free block and its factor, kept here so an iteration allocates nothing.
+    free: [usize; N],
+    chol: [[f64; N]; N],
+    step: [f64; N],
+}
+
+impl<const N: usize> Default for BoxQp<N> {
+    fn default() -> Self {
+        Self {
+            h: [[0.0; N]; N],
+            g: [0.0; N],
+            lo: [0.0; N],
+            hi: [0.0; N],
+            z: [0.0; N],
+            done: false,
+            free: [0; N],
+            chol: [[0.0; N]; N],
+            step: [0.0; N],
+        }
+    }
+}
+
+impl<const N: usize> BoxQp<N> {
+    /// Starts a solve from `z = 0` projected onto the box (the problems here are in increments,
+    /// so 0 is "no change").
+    pub fn start(&mut self) {
+        for i in 0..N {
+            self.z[i] = 0.0f64.clamp(self.lo[i], self.hi[i]);
+        }
+        self.done = false;
+    }
+
+    /// Objective at `z`.
+    pub fn objective(&self, z: &[f64; N]) -> f64 {
+        let mut f = 0.0;
+        for i in 0..N {
+            let mut hz = 0.0;
+            for j in 0..N {
+                hz += self.h[i][j] * z[j];
+            }
+            f += z[i] * (0.5 * hz + self.g[i]);
+        }
+        f
+    }
+
+    /// One projected Newton iteration.
+    pub fn iterate(&mut self) {
+        if self.done {
+            return;
+        }
+        let mut grad = [0.0; N];
+        for (i, gr) in grad.iter_mut().enumerate() {
+            let mut s = self.g[i];
+            for j in 0..N {
+                s += self.h[i][j] * self.z[j];
+            }
+            *gr = s;
+        }
+        // The free set: variables not held at a bound by their gradient.
+        let mut nf = 0;
+        for i in 0..N {
+            let at_lo = self.z[i] <= self.lo[i] + 1e-12 && grad[i] > 0.0;
+            let at_hi = self.z[i] >= self.hi[i] - 1e-12 && grad[i] < 0.0;
+            if !(at_lo || at_hi) {
+                self.free[nf] = i;
+                nf += 1;
+            }
+        }
+        if nf == 0 || !self.factor(nf) {
+            self.done = true;
+            return;
+        }
+        // Newton step on the free block: L L' d = -grad_F.
+        for a in 0..nf {
+            let mut s = -grad[self.free[a]];
+            for b in 0..a {
+                s -= self.chol[a][b] * self.step[b];
+            }
+            self.step[a] = s / self.chol[a][a];
+        }
+        for a in (0..nf).rev() {
+            let mut s = self.step[a];
+            for b in a + 1..nf {
+                s -= self.chol[b][a] * self.step[b];
+            }
+            self.step[a] = s / self.chol[a][a];
+        }
+        let f0 = self.objective(&self.z);
+        let mut alpha = 1.0;
+        for _ in 0..10 {
+            let mut trial = self.z;
+            for a in 0..nf {
+                let i = self.free[a];
+                trial[i] = (self.z[i] + alpha * self.step[a]).clamp(self.lo[i], self.hi[i]);
+            }
+            if self.objective(&trial) < f0 - 1e-15 * (1.0 + f0.abs()) {
+                self.z = trial;
+                return;
+            }
+            alpha *= 0.5;
+        }
+        self.done = true;
+    }
+
+    /// Cholesky factor of the free block into `chol` (lower triangle); false if not positive.
+    fn factor(&mut self, nf: usize) -> bool {
+        for a in 0..nf {
+            for b in 0..=a {
+                let mut s = self.h[self.free[a]][self.free[b]];
+                for c in 0..b {
+                    s -= self.chol[a][c] * self.chol[b][c];
+                }
+                if a == b {
+                    if s <= 0.0 || !s.is_finite() {
+                        return false;
+                    }
+                    self.chol[a][a] = s.sqrt();
+                } else {
+                    self.chol[a][b] = s / self.chol[b][b];
+                }
+            }
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3-variable problem whose solution is known: unconstrained minimum (1, -2, 3), the
+    /// box cuts the last at 2 and the second at -1.
+    #[test]
+    fn finds_the_constrained_minimum() {
+        let mut q = BoxQp::<3> {
+            h: [[2.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 4.0]],
+            ..Default::default()
+        };
+        let x_star = [1.0, -2.0, 3.0];
+        for i in 0..3 {
+            q.g[i] = -(0..3).map(|j| q.h[i][j] * x_star[j]).sum::<f64>();
+        }
+        q.lo = [-10.0, -1.0, -10.0];
+        q.hi = [10.0, 10.0, 2.0];
+        q.start();
+        for _ in 0..10 {
+            q.iterate();
+        }
+        // z2 and z3 held at their bounds (their gradients push outward there), z1 minimises
+        // 2 z1 + 0.5 z2 + g1 = 0: 0.75.
+        assert!((q.z[0] - 0.75).abs() < 1e-9, "{:?}", q.z);
+        assert_eq!(q.z[1], -1.0);
+        assert_eq!(q.z[2], 2.0);
+    }
+
+    #[test]
+    fn an_unconstrained_problem_takes_one_newton_step() {
+        let mut q = BoxQp::<2> {
+            h: [[3.0, 1.0], [1.0, 2.0]],
+            g: [-1.0, 1.0],
+            lo: [-100.0; 2],
+            hi: [100.0; 2],
+            ..Default::default()
+        };
+        q.start();
+        q.iterate();
+        // H z = -g: z = (3/5, -4/5).
+        assert!((q.z[0] - 0.6).abs() < 1e-12 && (q.z[1] + 0.8).abs() < 1e-12, "{:?}", q.z);
+    }
+}

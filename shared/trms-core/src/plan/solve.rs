@@ -1,0 +1,505 @@
+//! One real-time iteration of the planner's optimal-control problem, cut into units of bounded
+//! work so that a control tick runs exactly one.
+//!
+//! The problem, over the horizon of [`BLOCKS`] blocks that starts at the next block boundary:
+//! choose the duty knots `z` (both axes, [`KNOTS`] per axis, linear between them) to minimise
+//! `sum_b q |angle_b - r_b| + rho sum_i |z_i - z_{i-1}| / spacing_i` subject to the duty limits,
+//! with `angle_b` the angles the model predicts at the block boundaries. It is the sampled error
+//! index of the paper plus a total-variation price on the duty. One Gauss-Newton step per
+//! block: predict along the current knots, linearise (the model's Jacobians, discretised by a
+//! third-order Taylor series), condense the sensitivities of the angles to the knots, and solve
+//! the box-constrained QP in the knot increments; the absolute values are weighted
+//! quadratics, reweighted each step (iteratively reweighted least squares).
+//!
+//! The units, in order (one per tick): predict the next boundary; each horizon block; each
+//! pair of rows of the Hessian; the gradient and bounds; each projected Newton iteration.
+
+use super::qp::BoxQp;
+use crate::axes::Axes;
+use crate::model::{Model, PlantInputs};
+use crate::reference::Segment;
+
+/// Horizon length in blocks.
+pub const BLOCKS: usize = 40;
+/// Knot positions, in blocks after the first predicted boundary (move blocking: dense first,
+/// sparse towards the end of the horizon, where only the trend matters).
+pub const KNOTS: [usize; NK] = [1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40];
+/// Knots per axis.
+pub const NK: usize = 14;
+/// Decision variables: the knots of both axes, `2 i + axis` (0 = h, 1 = v).
+pub const NV: usize = 2 * NK;
+/// RK4 steps per block in the prediction.
+const SUBSTEPS: usize = 2;
+/// Rows of the Hessian formed per unit.
+const HESSIAN_ROWS_PER_UNIT: usize = 2;
+const HESSIAN_UNITS: usize = NV.div_ceil(HESSIAN_ROWS_PER_UNIT);
+
+/// Units of one iteration before the QP: predict, the horizon, the Hessian, the gradient.
+pub const SETUP_UNITS: usize = 1 + BLOCKS + HESSIAN_UNITS + 1;
+
+/// The problem's weights (from the configuration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Weights {
+    /// `q`: weight of each axis' absolute angle error.
+    pub angle: Axes<f64>,
+    /// `rho`: price of duty variation per axis.
+    pub duty_rate: Axes<f64>,
+    /// Errors below this (rad) are weighted as if this large (the reweighting's floor).
+    pub angle_floor_rad: f64,
+    /// Duty steps below this are priced as if this large.
+    pub duty_floor: f64,
+    pub duty_min: Axes<f64>,
+    pub duty_max: Axes<f64>,
+    pub qp_iterations: usize,
+}
+
+/// Duty at a horizon boundary as a weighted sum of the fixed first duty and the knots:
+/// `(weight of u0, (knot, weight), (knot, weight))`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Interp {
+    w0: f64,
+    a: (usize, f64),
+    b: (usize, f64),
+}
+
+const fn interp_table() -> [Interp; BLOCKS + 1] {
+    let mut t = [Interp {
+        w0: 0.0,
+        a: (0, 0.0),
+        b: (0, 0.0),
+    }; BLOCKS + 1];
+    let mut b = 0;
+    while b <= BLOCKS {
+        let mut i = 0;
+        while KNOTS[i] < b {
+            i += 1;
+        }
+        let prev = if i == 0 { 0 } else { KNOTS[i - 1] };
+        let w = (b - prev) as f64 / (KNOTS[i] - prev) as f64;
+        t[b] = if i == 0 {
+            Interp {
+                w0: 1.0 - w,
+                a: (0, w),
+                b: (0, 0.0),
+            }
+        } else {
+            Interp {
+                w0: 0.0,
+                a: (i, w),
+                b: (i - 1, 1.0 - w),
+            }
+        };
+        b += 1;
+    }
+    t
+}
+
+const INTERP: [Interp; BLOCKS + 1] = interp_table();
+
+/// Duty at horizon boundary `b` for first duty `u0` and knots `z`.
+#[inline]
+pub fn duty_at(b: usize, u0: Axes<f64>, z: &[Axes<f64>; NK]) -> Axes<f64> {
+    let w = INTERP[b.min(BLOCKS)];
+    u0 * w.w0 + z[w.a.0] * w.a.1 + z[w.b.0] * w.b.1
+}
+
+/// Knots `z` re-sampled one block later (what remains of them after a block has passed),
+/// with `u0` the duty at the old first boundary.
+pub fn shift(u0: Axes<f64>, z: &[Axes<f64>; NK]) -> [Axes<f64>; NK] {
+    std::array::from_fn(|i| duty_at(KNOTS[i] + 1, u0, z))
+}
+
+/// One block of the model under a duty ramp `u0 -> u1`, by RK4.
+pub fn simulate_block(
+    model: &Model,
+    x: &[f64; 6],
+    u0: Axes<f64>,
+    u1: Axes<f64>,
+    duration_s: f64,
+    steps: usize,
+) -> [f64; 6] {
+    let h = duration_s / steps as f64;
+    let inp = |a: f64| PlantInputs {
+        duty: u0 + (u1 - u0) * a,
+        thrust_scale: Axes::splat(1.0),
+        load_torque: Axes::splat(0.0),
+    };
+    let mut x = *x;
+    for s in 0..steps {
+        let a0 = s as f64 / steps as f64;
+        let (ia, ib, ic) = (inp(a0), inp(a0 + 0.5 / steps as f64), inp(a0 + 1.0 / steps as f64));
+        let k1 = model.derivative(&x, &ia);
+        let k2 = model.derivative(&add(&x, &k1, h / 2.0), &ib);
+        let k3 = model.derivative(&add(&x, &k2, h / 2.0), &ib);
+        let k4 = model.derivative(&add(&x, &k3, h), &ic);
+        for i in 0..6 {
+            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+    x
+}
+
+#[inline]
+fn add(x: &[f64; 6], k: &[f64; 6], s: f64) -> [f64; 6] {
+    std::array::from_fn(|i| x[i] + s * k[i])
+}
+
+type M6 = [[f64; 6]; 6];
+
+fn mul6(a: &M6, b: &M6) -> M6 {
+    let mut c = [[0.0; 6]; 6];
+    for i in 0..6 {
+        for k in 0..6 {
+            let aik = a[i][k];
+            if aik != 0.0 {
+                for j in 0..6 {
+                    c[i][j] += aik * b[k][j];
+                }
+            }
+        }
+    }
+    c
+}
+
+/// Where the iteration is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    Predict,
+    Horizon(usize),
+    Hessian(usize),
+    Gradient,
+    Qp(usize),
+    Ready,
+}
+
+/// One real-time iteration in progress.
+#[derive(Debug, Clone)]
+pub struct Solve {
+    stage: Stage,
+    block_s: f64,
+    /// Plan state and ramp of the block now running, the horizon's start time and segment.
+    x_now: [f64; 6],
+    u_cur: Axes<f64>,
+    u0: Axes<f64>,
+    t0: f64,
+    segment: Segment,
+    /// The knots being improved (the linearisation point).
+    z: [Axes<f64>; NK],
+    /// Horizon state at the current boundary and its sensitivity to the knots.
+    x: [f64; 6],
+    s: [[f64; NV]; 6],
+    /// Angle rows of the sensitivities at boundaries 1..=BLOCKS, their residuals and weights.
+    m: [[f64; NV]; 2 * BLOCKS],
+    res: [f64; 2 * BLOCKS],
+    w: [f64; 2 * BLOCKS],
+    qp: BoxQp<NV>,
+}
+
+impl Solve {
+    pub fn new(block_s: f64) -> Self {
+        Self {
+            stage: Stage::Ready,
+            block_s,
+            x_now: [0.0; 6],
+            u_cur: Axes::splat(0.0),
+            u0: Axes::splat(0.0),
+            t0: 0.0,
+            segment: Segment::Hold {
+                level_rad: Axes::splat(0.0),
+            },
+            z: [Axes::splat(0.0); NK],
+            x: [0.0; 6],
+            s: [[0.0; NV]; 6],
+            m: [[0.0; NV]; 2 * BLOCKS],
+            res: [0.0; 2 * BLOCKS],
+            w: [0.0; 2 * BLOCKS],
+            qp: BoxQp::default(),
+        }
+    }
+
+    /// Starts an iteration for the horizon that begins after the block now running: plan
+    /// state `x_now` with the ramp `u_cur -> u0` over this block, knots `z` after it, the
+    /// horizon starting at time `t0` within `segment`.
+    pub fn begin(
+        &mut self,
+        x_now: [f64; 6],
+        u_cur: Axes<f64>,
+        u0: Axes<f64>,
+        z: [Axes<f64>; NK],
+        t0: f64,
+        segment: Segment,
+    ) {
+        self.x_now = x_now;
+        self.u_cur = u_cur;
+        self.u0 = u0;
+        self.z = z;
+        self.t0 = t0;
+        self.segment = segment;
+        self.stage = Stage::Predict;
+    }
+
+    pub fn is_ready(&self) -> bool {
+        self.stage == Stage::Ready
+    }
+
+    /// The improved knots (the linearisation point plus the QP's increment).
+    pub fn result(&self) -> [Axes<f64>; NK] {
+        std::array::from_fn(|i| self.z[i] + Axes::new(self.qp.z[2 * i], self.qp.z[2 * i + 1]))
+    }
+
+    /// Runs the next unit of work; returns true while there is more.
+    pub fn unit(&mut self, model: &Model, wts: &Weights) -> bool {
+        self.stage = match self.stage {
+            Stage::Predict => {
+                self.x = simulate_block(
+                    model,
+                    &self.x_now,
+                    self.u_cur,
+                    self.u0,
+                    self.block_s,
+                    SUBSTEPS,
+                );
+                self.s = [[0.0; NV]; 6];
+                Stage::Horizon(0)
+            }
+            Stage::Horizon(b) => {
+                self.horizon_block(model, wts, b);
+                if b + 1 < BLOCKS {
+                    Stage::Horizon(b + 1)
+                } else {
+                    Stage::Hessian(0)
+                }
+            }
+            Stage::Hessian(u) => {
+                self.hessian_rows(u * HESSIAN_ROWS_PER_UNIT);
+                if u + 1 < HESSIAN_UNITS {
+                    Stage::Hessian(u + 1)
+                } else {
+                    Stage::Gradient
+                }
+            }
+            Stage::Gradient => {
+                self.gradient_and_bounds(wts);
+                self.qp.start();
+                Stage::Qp(0)
+            }
+            Stage::Qp(i) => {
+                self.qp.iterate();
+                if i + 1 < wts.qp_iterations && !self.qp.done {
+                    Stage::Qp(i + 1)
+                } else {
+                    Stage::Ready
+                }
+            }
+            Stage::Ready => Stage::Ready,
+        };
+        self.stage != Stage::Ready
+    }
+
+    /// Simulates horizon block `b`, linearises it and extends the sensitivities.
+    fn horizon_block(&mut self, model: &Model, wts: &Weights, b: usize) {
+        let (ua, ub) = (duty_at(b, self.u0, &self.z), duty_at(b + 1, self.u0, &self.z));
+        let (ac, bc) = model.jacobian(
+            &self.x,
+            &PlantInputs {
+                duty: ua,
+                thrust_scale: Axes::splat(1.0),
+                load_torque: Axes::splat(0.0),
+            },
+        );
+        self.x = simulate_block(model, &self.x, ua, ub, self.block_s, SUBSTEPS);
+        // Discretisation: Ad = I + AT + (AT)^2/2 + (AT)^3/6; first-order-hold input matrices
+        // B0 = T (I/2 + AT/6 + (AT)^2/24) B, B1 = T (I/2 + AT/3 + (AT)^2/8) B.
+        let t = self.block_s;
+        let at: M6 = std::array::from_fn(|i| std::array::from_fn(|j| ac[i][j] * t));
+        let at2 = mul6(&at, &at);
+        let at3 = mul6(&at2, &at);
+        let mut ad = [[0.0; 6]; 6];
+        let mut p0 = [[0.0; 6]; 6];
+        let mut p1 = [[0.0; 6]; 6];
+        for i in 0..6 {
+            for j in 0..6 {
+                let id = if i == j { 1.0 } else { 0.0 };
+                ad[i][j] = id + at[i][j] + at2[i][j] / 2.0 + at3[i][j] / 6.0;
+                p0[i][j] = t * (id / 2.0 + at[i][j] / 6.0 + at2[i][j] / 24.0);
+                p1[i][j] = t * (id / 2.0 + at[i][j] / 3.0 + at2[i][j] / 8.0);
+            }
+        }
+        let mut b0 = [[0.0; 2]; 6];
+        let mut b1 = [[0.0; 2]; 6];
+        for i in 0..6 {
+            for a in 0..2 {
+                for k in 0..6 {
+                    b0[i][a] += p0[i][k] * bc[k][a];
+                    b1[i][a] += p1[i][k] * bc[k][a];
+                }
+            }
+        }
+        // S <- Ad S + B0 E_b + B1 E_{b+1}.
+        let mut s = [[0.0; NV]; 6];
+        for (i, row) in s.iter_mut().enumerate() {
+            for k in 0..6 {
+                let a = ad[i][k];
+                if a != 0.0 {
+                    for (r, sk) in row.iter_mut().zip(&self.s[k]) {
+                        *r += a * sk;
+                    }
+                }
+            }
+        }
+        for (bb, mat) in [(b, &b0), (b + 1, &b1)] {
+            let w = INTERP[bb];
+            for (knot, wk) in [w.a, w.b] {
+                if wk != 0.0 {
+                    for (i, row) in s.iter_mut().enumerate() {
+                        row[2 * knot] += mat[i][0] * wk;
+                        row[2 * knot + 1] += mat[i][1] * wk;
+                    }
+                }
+            }
+        }
+        self.s = s;
+        // The cost rows at boundary b + 1: angle residuals, reweighted towards |e|.
+        let r = self.segment.at(self.t0 + (b + 1) as f64 * self.block_s);
+        for (a, (x, rr, q)) in [
+            (self.x[0], r.h, wts.angle.h),
+            (self.x[1], r.v, wts.angle.v),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let e = x - rr;
+            self.res[2 * b + a] = e;
+            self.w[2 * b + a] = q / e.abs().max(wts.angle_floor_rad);
+            self.m[2 * b + a] = self.s[a];
+        }
+    }
+
+    /// Rows `from..from + HESSIAN_ROWS_PER_UNIT` of `M' W M` (and their mirror).
+    fn hessian_rows(&mut self, from: usize) {
+        for i in from..(from + HESSIAN_ROWS_PER_UNIT).min(NV) {
+            for j in i..NV {
+                let mut h = 0.0;
+                for r in 0..2 * BLOCKS {
+                    h += self.w[r] * self.m[r][i] * self.m[r][j];
+                }
+                self.qp.h[i][j] = h;
+                self.qp.h[j][i] = h;
+            }
+        }
+    }
+
+    /// The gradient, the duty-variation price (a path of springs from `u0` through the knots,
+    /// reweighted towards |step|) and the bounds on the increments.
+    fn gradient_and_bounds(&mut self, wts: &Weights) {
+        for i in 0..NV {
+            let mut g = 0.0;
+            for r in 0..2 * BLOCKS {
+                g += self.w[r] * self.m[r][i] * self.res[r];
+            }
+            self.qp.g[i] = g;
+        }
+        let mut prev_knot = 0;
+        for i in 0..NK {
+            let spacing = (KNOTS[i] - prev_knot) as f64;
+            prev_knot = KNOTS[i];
+            let prev = if i == 0 { self.u0 } else { self.z[i - 1] };
+            let step = self.z[i] - prev;
+            for (a, (st, rho)) in [(step.h, wts.duty_rate.h), (step.v, wts.duty_rate.v)]
+                .into_iter()
+                .enumerate()
+            {
+                let k = rho / spacing * wts.duty_floor / st.abs().max(wts.duty_floor);
+                let vi = 2 * i + a;
+                self.qp.h[vi][vi] += k;
+                self.qp.g[vi] += k * st;
+                if i > 0 {
+                    let vj = 2 * (i - 1) + a;
+                    self.qp.h[vj][vj] += k;
+                    self.qp.h[vi][vj] -= k;
+                    self.qp.h[vj][vi] -= k;
+                    self.qp.g[vj] -= k * st;
+                }
+            }
+        }
+        for i in 0..NK {
+            self.qp.lo[2 * i] = wts.duty_min.h - self.z[i].h;
+            self.qp.hi[2 * i] = wts.duty_max.h - self.z[i].h;
+            self.qp.lo[2 * i + 1] = wts.duty_min.v - self.z[i].v;
+            self.qp.hi[2 * i + 1] = wts.duty_max.v - self.z[i].v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_passes_through_the_knots_and_holds_after_the_last() {
+        let u0 = Axes::new(0.1, 0.2);
+        let z: [Axes<f64>; NK] = std::array::from_fn(|i| Axes::splat(i as f64));
+        assert_eq!(duty_at(0, u0, &z), u0);
+        for (i, &k) in KNOTS.iter().enumerate() {
+            let d = duty_at(k, u0, &z);
+            assert!((d.h - i as f64).abs() < 1e-12, "knot {i}: {d:?}");
+        }
+        // Between knots 6 (block 8) and 7 (block 10): halfway at block 9.
+        assert!((duty_at(9, u0, &z).h - 6.5).abs() < 1e-12);
+        // Shifting by one block keeps a ramp's values.
+        let s = shift(u0, &z);
+        assert!((s[6].h - duty_at(9, u0, &z).h).abs() < 1e-12);
+    }
+
+    /// The discretised sensitivities agree with finite differences of the simulation.
+    #[test]
+    fn sensitivities_match_finite_differences() {
+        let model = Model::default();
+        let wts = Weights {
+            angle: Axes::splat(1.0),
+            duty_rate: Axes::splat(0.1),
+            angle_floor_rad: 0.02,
+            duty_floor: 0.05,
+            duty_min: Axes::new(-0.65, -1.0),
+            duty_max: Axes::new(0.7, 1.0),
+            qp_iterations: 0,
+        };
+        let x0 = [0.0, -0.3, 0.0, 0.0, 0.1, 0.6];
+        let u = Axes::new(0.1, 0.6);
+        let z: [Axes<f64>; NK] = std::array::from_fn(|i| Axes::new(0.1 + 0.01 * i as f64, 0.7));
+        let seg = Segment::Hold {
+            level_rad: Axes::splat(0.0),
+        };
+        let mut sv = Solve::new(0.1);
+        sv.begin(x0, u, u, z, 0.0, seg);
+        sv.unit(&model, &wts); // predict
+        let x_start = sv.x;
+        for b in 0..BLOCKS {
+            sv.unit(&model, &wts);
+            let _ = b;
+        }
+        // Angle at the end of the horizon as a function of knot 3 (pitch), by simulation.
+        let end_pitch = |dz: f64| {
+            let mut zz = z;
+            zz[3].v += dz;
+            let mut x = x_start;
+            for b in 0..BLOCKS {
+                x = simulate_block(
+                    &model,
+                    &x,
+                    duty_at(b, u, &zz),
+                    duty_at(b + 1, u, &zz),
+                    0.1,
+                    SUBSTEPS,
+                );
+            }
+            x[1]
+        };
+        let fd = (end_pitch(1e-5) - end_pitch(-1e-5)) / 2e-5;
+        let lin = sv.m[2 * (BLOCKS - 1) + 1][2 * 3 + 1];
+        assert!(
+            (fd - lin).abs() < 0.03 * fd.abs().max(1e-3),
+            "sensitivity {lin} vs finite difference {fd}"
+        );
+    }
+}
