@@ -1,7 +1,7 @@
 //! The machine-readable summary of a run (`summary.json`, `--json`).
 
 use serde::Serialize;
-use trms_core::indices::Indices;
+use trms_core::indices::{Indices, Recovery};
 use trms_core::Axes;
 
 #[derive(Debug, Serialize)]
@@ -17,6 +17,10 @@ pub struct SimSummary {
     #[serde(flatten)]
     pub indices: Indices,
     pub diverged: bool,
+    /// The largest |angle| of the true state per axis, rad.
+    pub max_abs_angle: Axes<f64>,
+    /// With a scheduled fault: when the error came back within 0.05 rad for good.
+    pub recovery: Option<Recovery>,
     pub wall_time_ms: f64,
 }
 
@@ -45,6 +49,19 @@ impl SimSummary {
         row("max |e| settled", i.max_error_settled);
         row("chattering [1/s]", i.chattering);
         row("saturated [%]", i.saturation_fraction * 100.0);
+        row("duty rms > 5 Hz", i.duty_rms_above_5hz);
+        if let Some(r) = &self.recovery {
+            match r.recovered_after_s {
+                Some(s) => println!(
+                    "  fault at {} s: back within {} rad for good after {s:.2} s",
+                    r.fault_start_s, r.band_rad
+                ),
+                None => println!(
+                    "  fault at {} s: not back within {} rad by the end",
+                    r.fault_start_s, r.band_rad
+                ),
+            }
+        }
         println!("  ({:.1} ms wall)", self.wall_time_ms);
     }
 }

@@ -320,6 +320,18 @@ impl Config {
             positive_axes(key, v)?;
         }
         positive("plan.angle_floor_rad", p.angle_floor_rad)?;
+        if !(p.resync_threshold_rad.is_finite() && p.resync_threshold_rad >= 0.0) {
+            return Err(invalid(
+                "plan.resync_threshold_rad",
+                "must be a non-negative number (0: never)",
+            ));
+        }
+        if !(p.resync_holdoff_s.is_finite() && p.resync_holdoff_s >= 0.0) {
+            return Err(invalid(
+                "plan.resync_holdoff_s",
+                "must be a non-negative number",
+            ));
+        }
         positive("plan.duty_floor", p.duty_floor)?;
         if p.qp_iterations == 0 {
             return Err(invalid("plan.qp_iterations", "must be at least 1"));
@@ -436,7 +448,14 @@ mod tests {
     #[test]
     fn the_shipped_default_file_is_the_built_in_default() {
         let text = include_str!("../../../configs/default.toml");
-        assert_eq!(Config::from_toml_str(text).unwrap(), Config::default());
+        let shipped = Config::from_toml_str(text).unwrap().to_toml_string();
+        let built_in = Config::default().to_toml_string();
+        let diff = shipped.lines().zip(built_in.lines()).find(|(a, b)| a != b);
+        assert!(
+            shipped == built_in,
+            "configs/default.toml differs from the built-in defaults (first difference: {diff:?}); \
+             regenerate it with `trms config`"
+        );
     }
 
     #[test]

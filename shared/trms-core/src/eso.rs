@@ -37,7 +37,8 @@ impl Eso {
         let m = a - i * beta;
         let phi = m * m * m;
         let l_pred = phi
-            * o.try_inverse().expect("the observability matrix of a chain of integrators")
+            * o.try_inverse()
+                .expect("the observability matrix of a chain of integrators")
             * Vector3::new(0.0, 0.0, 1.0);
         let l = a.try_inverse().expect("A is unit upper triangular") * l_pred;
         Self {

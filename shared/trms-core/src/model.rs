@@ -465,14 +465,30 @@ mod tests {
             let f = m.derivative(&xp, &inp);
             for i in 0..6 {
                 let fd = (f[i] - f0[i]) / h;
-                assert!((fd - a[i][j]).abs() < 1e-5 * (1.0 + fd.abs()), "A[{i}][{j}]: {} vs {fd}", a[i][j]);
+                assert!(
+                    (fd - a[i][j]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "A[{i}][{j}]: {} vs {fd}",
+                    a[i][j]
+                );
             }
         }
-        for (j, d) in [Axes::new(h, 0.0), Axes::new(0.0, h)].into_iter().enumerate() {
-            let f = m.derivative(&x, &PlantInputs { duty: inp.duty + d, ..inp });
+        for (j, d) in [Axes::new(h, 0.0), Axes::new(0.0, h)]
+            .into_iter()
+            .enumerate()
+        {
+            let f = m.derivative(
+                &x,
+                &PlantInputs {
+                    duty: inp.duty + d,
+                    ..inp
+                },
+            );
             for i in 0..6 {
                 let fd = (f[i] - f0[i]) / h;
-                assert!((fd - b[i][j]).abs() < 1e-5 * (1.0 + fd.abs()), "B[{i}][{j}]");
+                assert!(
+                    (fd - b[i][j]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "B[{i}][{j}]"
+                );
             }
         }
     }
@@ -502,7 +518,10 @@ mod tests {
         let rate_p = m.rates(&MomentumState::from_array(&xp));
         let fd = (rate_p - x.rate) / h;
         let a = m.angular_acceleration(&x, &inp);
-        assert!((fd.h - a.h).abs() < 1e-4 && (fd.v - a.v).abs() < 1e-4, "{fd:?} vs {a:?}");
+        assert!(
+            (fd.h - a.h).abs() < 1e-4 && (fd.v - a.v).abs() < 1e-4,
+            "{fd:?} vs {a:?}"
+        );
     }
 
     #[test]

@@ -75,6 +75,7 @@ impl Default for ObserverConfig {
             rate_estimator: RateEstimator::ModelObserver,
             rate_observer_bandwidth_rad_s: Axes::splat(3.0),
             model_rotor_reaction: true,
+            smdo_gamma_s: Axes::new(1.91, 0.15),
             ..Self::paper()
         }
     }

@@ -271,7 +271,15 @@ mod tests {
         let st = Steps::new(&[(0.0, Axes::new(0.1, 0.0)), (3.0, Axes::new(-0.2, 0.1))]).unwrap();
         let sh = Shape::Steps(st);
         assert_eq!(sh.raw(2.999), Axes::new(0.1, 0.0));
-        assert_eq!(sh.segment(3.0), (1, Segment::Hold { level_rad: Axes::new(-0.2, 0.1) }));
+        assert_eq!(
+            sh.segment(3.0),
+            (
+                1,
+                Segment::Hold {
+                    level_rad: Axes::new(-0.2, 0.1)
+                }
+            )
+        );
         assert_eq!(sh.raw(100.0), Axes::new(-0.2, 0.1));
         assert!(Steps::new(&[]).is_none());
         assert!(Steps::new(&[(1.0, Axes::splat(0.0))]).is_none());

@@ -11,7 +11,9 @@
 use crate::axes::Axes;
 use crate::model::{Model, RateState};
 use crate::plant::{Faults, LoadTorque, ThrustLoss};
-use crate::reference::Shape;
+use crate::reference::{Shape, Steps, MAX_STEPS};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ScenarioName {
@@ -22,15 +24,31 @@ pub enum ScenarioName {
     StabilizeLoe50,
     ExpSine,
     ExpLoad,
+    /// Held out from tuning: a random sequence of steps of mixed sizes (seed 2024).
+    Steps,
+    /// Held out from tuning: the paper's sine at another frequency (0.04 Hz).
+    SineFast,
+    /// The tuner's own cases, never reported as results: a square wave of other amplitudes
+    /// and period, a sine of other amplitudes and frequency, other random steps (seed 11),
+    /// and a 20 % loss at another time and set-point.
+    TrainSquare,
+    TrainSine,
+    TrainSteps,
+    TrainLoe,
 }
 
 /// The `--scenario` help of every binary (clap's help must be a constant; a test keeps it
 /// complete).
-pub const SCENARIO_HELP: &str =
-    "Scenario: square, sine, stabilize, stabilize-loe, stabilize-loe-50, exp-sine, exp-load";
+pub const SCENARIO_HELP: &str = "Scenario: square, sine, stabilize, stabilize-loe, \
+     stabilize-loe-50, exp-sine, exp-load, steps, sine-fast, train-square, train-sine, \
+     train-steps, train-loe";
+
+/// Seeds of the random step sequences: the held-out one and the tuner's.
+pub const HELD_OUT_STEPS_SEED: u64 = 2024;
+pub const TRAIN_STEPS_SEED: u64 = 11;
 
 impl ScenarioName {
-    pub const ALL: [ScenarioName; 7] = [
+    pub const ALL: [ScenarioName; 13] = [
         ScenarioName::Square,
         ScenarioName::Sine,
         ScenarioName::Stabilize,
@@ -38,6 +56,20 @@ impl ScenarioName {
         ScenarioName::StabilizeLoe50,
         ScenarioName::ExpSine,
         ScenarioName::ExpLoad,
+        ScenarioName::Steps,
+        ScenarioName::SineFast,
+        ScenarioName::TrainSquare,
+        ScenarioName::TrainSine,
+        ScenarioName::TrainSteps,
+        ScenarioName::TrainLoe,
+    ];
+
+    /// The cases `trms tune` scores (and nothing else does).
+    pub const TRAINING: [ScenarioName; 4] = [
+        ScenarioName::TrainSquare,
+        ScenarioName::TrainSine,
+        ScenarioName::TrainSteps,
+        ScenarioName::TrainLoe,
     ];
     pub fn name(&self) -> &'static str {
         match self {
@@ -48,6 +80,12 @@ impl ScenarioName {
             ScenarioName::StabilizeLoe50 => "stabilize-loe-50",
             ScenarioName::ExpSine => "exp-sine",
             ScenarioName::ExpLoad => "exp-load",
+            ScenarioName::Steps => "steps",
+            ScenarioName::SineFast => "sine-fast",
+            ScenarioName::TrainSquare => "train-square",
+            ScenarioName::TrainSine => "train-sine",
+            ScenarioName::TrainSteps => "train-steps",
+            ScenarioName::TrainLoe => "train-loe",
         }
     }
 }
@@ -90,6 +128,14 @@ impl Scenario {
         let zero = Shape::Constant {
             value_rad: Axes::splat(0.0),
         };
+        let loss = |loss: f64, start_s: f64| Faults {
+            main_thrust_loss: Some(ThrustLoss {
+                loss,
+                start_s,
+                end_s: None,
+            }),
+            ..Default::default()
+        };
         let (shape, x0, faults) = match name {
             ScenarioName::Square => (
                 Shape::Square {
@@ -108,18 +154,7 @@ impl Scenario {
                 Faults::default(),
             ),
             ScenarioName::Stabilize => (zero, paper_x0(0.5), Faults::default()),
-            ScenarioName::StabilizeLoe => (
-                zero,
-                paper_x0(0.5),
-                Faults {
-                    main_thrust_loss: Some(ThrustLoss {
-                        loss: 0.2,
-                        start_s: 20.0,
-                        end_s: None,
-                    }),
-                    ..Default::default()
-                },
-            ),
+            ScenarioName::StabilizeLoe => (zero, paper_x0(0.5), loss(0.2, 20.0)),
             ScenarioName::StabilizeLoe50 => (
                 zero,
                 paper_x0(0.5),
@@ -154,6 +189,47 @@ impl Scenario {
                     ..Default::default()
                 },
             ),
+            ScenarioName::Steps => (
+                Shape::Steps(random_steps(HELD_OUT_STEPS_SEED, 50.0)),
+                paper_x0(0.0),
+                Faults::default(),
+            ),
+            ScenarioName::SineFast => (
+                Shape::Sine {
+                    freq_hz: 0.04,
+                    amp_rad: Axes::new(0.5, 0.2),
+                },
+                paper_x0(0.0),
+                Faults::default(),
+            ),
+            ScenarioName::TrainSquare => (
+                Shape::Square {
+                    freq_hz: 0.03,
+                    amp_rad: Axes::new(0.4, 0.15),
+                },
+                paper_x0(0.0),
+                Faults::default(),
+            ),
+            ScenarioName::TrainSine => (
+                Shape::Sine {
+                    freq_hz: 0.02,
+                    amp_rad: Axes::new(0.6, 0.15),
+                },
+                paper_x0(0.0),
+                Faults::default(),
+            ),
+            ScenarioName::TrainSteps => (
+                Shape::Steps(random_steps(TRAIN_STEPS_SEED, 50.0)),
+                paper_x0(0.0),
+                Faults::default(),
+            ),
+            ScenarioName::TrainLoe => (
+                Shape::Constant {
+                    value_rad: Axes::new(0.3, 0.0),
+                },
+                paper_x0(-0.2),
+                loss(0.2, 15.0),
+            ),
         };
         Self {
             name,
@@ -163,11 +239,60 @@ impl Scenario {
             duration_s: 50.0,
         }
     }
+
+    /// Whether the tuner scores this scenario (it must never score a reported one).
+    pub fn is_training(&self) -> bool {
+        ScenarioName::TRAINING.contains(&self.name)
+    }
+}
+
+/// A random sequence of set-points of mixed sizes: holds of 4 to 8 s, yaw in [-0.8, 0.8]
+/// and pitch in [-0.3, 0.25] rad (the main rotor holds +0.25 at 95 % duty), drawn from
+/// `seed`, covering `duration_s`.
+pub fn random_steps(seed: u64, duration_s: f64) -> Steps {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut steps = Vec::with_capacity(MAX_STEPS);
+    let mut t = 0.0;
+    while t < duration_s && steps.len() < MAX_STEPS {
+        let level = Axes::new(rng.gen_range(-0.8..=0.8), rng.gen_range(-0.3..=0.25));
+        steps.push((t, level));
+        t += rng.gen_range(4.0..=8.0);
+    }
+    Steps::new(&steps).expect("increasing starts from 0")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn random_steps_are_reproducible_and_mixed() {
+        let a = random_steps(HELD_OUT_STEPS_SEED, 50.0);
+        assert_eq!(a, random_steps(HELD_OUT_STEPS_SEED, 50.0));
+        assert_ne!(a, random_steps(TRAIN_STEPS_SEED, 50.0));
+        assert!(a.len() >= 7, "{} steps", a.len());
+        let sizes: Vec<f64> = (1..a.len())
+            .map(|i| (a.get(i).unwrap().1 - a.get(i - 1).unwrap().1).h.abs())
+            .collect();
+        let (lo, hi) = sizes
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &x| (l.min(x), h.max(x)));
+        assert!(lo < 0.4 && hi > 0.8, "step sizes {sizes:?}");
+    }
+
+    #[test]
+    fn training_is_apart_from_everything_reported() {
+        let m = Model::default();
+        for n in ScenarioName::ALL {
+            let s = Scenario::new(n, &m);
+            assert_eq!(
+                s.is_training(),
+                n.name().starts_with("train-"),
+                "{}",
+                n.name()
+            );
+        }
+    }
 
     #[test]
     fn the_help_names_every_scenario() {

@@ -13,7 +13,7 @@
 use crate::axes::Axes;
 use crate::config::{Config, ConfigError};
 use crate::control::{Command, ControlLaw, Controller, LawKind, Pid, Smc, SmdoSmc};
-use crate::indices::{IndexAccumulator, Indices};
+use crate::indices::{IndexAccumulator, Indices, Recovery, RecoveryMeter};
 use crate::lti::LtiError;
 use crate::model::RateState;
 use crate::observer::{Estimate, Observer};
@@ -75,13 +75,7 @@ pub fn build_loop(
         ReferenceGenerator::new(scenario.shape, cfg.reference.prefilter_omega_rad_s, dt)?;
     let control_law = match law {
         LawKind::SmdoSmc => {
-            ControlLaw::SmdoSmc(SmdoSmc::new(
-                model,
-                cfg.actuator,
-                cfg.smdo_smc,
-                cfg.observer.model_rotor_reaction,
-                dt,
-            )?)
+            ControlLaw::SmdoSmc(SmdoSmc::new(model, cfg.actuator, cfg.smdo_smc, dt)?)
         }
         LawKind::Pid => ControlLaw::Pid(Pid::new(model, cfg.actuator, cfg.pid, dt)),
         LawKind::Smc => ControlLaw::Smc(Smc::new(model, cfg.actuator, cfg.smc, dt)),
@@ -176,7 +170,14 @@ pub struct RunSummary {
     pub indices: Indices,
     /// Whether any state became non-finite (the run then stops early).
     pub diverged: bool,
+    /// The largest |angle| of the true state per axis, rad.
+    pub max_abs_angle: Axes<f64>,
+    /// With a scheduled fault: how the run rode out the first one (band 0.05 rad).
+    pub recovery: Option<Recovery>,
 }
+
+/// The band of [`RunSummary::recovery`], rad.
+pub const RECOVERY_BAND_RAD: f64 = 0.05;
 
 /// Runs ticks `0..=duration/dt` (so a 50 s run includes t = 50 s, as the paper's indices do).
 pub fn run_closed_loop(
@@ -209,6 +210,8 @@ pub fn run_closed_loop(
         cfg.actuator.duty_max,
     );
     let last = (duration_s / dt).round() as u64;
+    let mut recovery = first_fault_start(&faults).map(|t| RecoveryMeter::new(t, RECOVERY_BAND_RAD));
+    let mut max_abs_angle = Axes::splat(0.0);
     let mut prev: Option<Command> = None;
     let mut diverged = false;
     let mut cycles = 0;
@@ -219,6 +222,10 @@ pub fn run_closed_loop(
         let estimate = observer.step(&measurement, prev.map(|c| c.delta1));
         let (reference, command) = controller.step(k, &estimate);
         acc.push(k, reference.raw, truth.angle, applied);
+        if let Some(r) = &mut recovery {
+            r.push(k as f64 * dt, reference.raw - truth.angle);
+        }
+        max_abs_angle = max_abs_angle.zip(truth.angle.map(f64::abs), f64::max);
         on_tick(&TickRecord {
             k,
             t_s: k as f64 * dt,
@@ -241,7 +248,26 @@ pub fn run_closed_loop(
         cycles,
         indices: acc.finish(),
         diverged,
+        max_abs_angle: if diverged {
+            Axes::splat(f64::INFINITY)
+        } else {
+            max_abs_angle
+        },
+        recovery: recovery.map(|r| r.finish()),
     })
+}
+
+/// Start of the earliest scheduled fault, if any.
+fn first_fault_start(f: &crate::plant::Faults) -> Option<f64> {
+    [
+        f.main_thrust_loss.map(|l| l.start_s),
+        f.tail_thrust_loss.map(|l| l.start_s),
+        f.pitch_load.map(|l| l.start_s),
+        f.yaw_load.map(|l| l.start_s),
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(f64::min)
 }
 
 /// Open-loop simulation of recorded inputs: `inputs[i] = (t_i, duty)` held from `t_i` to

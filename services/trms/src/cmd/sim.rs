@@ -123,6 +123,8 @@ pub fn simulate(
             encoder_ppr: cfg.sensor.encoder_ppr,
             indices: s.indices,
             diverged: s.diverged,
+            max_abs_angle: s.max_abs_angle,
+            recovery: s.recovery,
             wall_time_ms,
         },
         rows,

@@ -160,10 +160,19 @@ impl Controller {
             }
         }
         let mut r = self.reference.sample(k);
+        let mut law_reset = !self.started;
         let plan = match &mut self.planner {
             Some(p) => {
+                let x = RateState {
+                    angle: est.angle,
+                    rate: est.rate,
+                    rotor: est.rotor,
+                };
+                // A new plan from the rig's state: the law restarts bumpless on it.
+                law_reset |= self.started && p.resync_if_left(k, &x);
                 let reference = &self.reference;
-                let s = p.sample(k, |kk| reference.segment(kk));
+                // The SMDO's estimate is of -d.
+                let s = p.sample(k, |kk| reference.segment(kk), -est.disturbance);
                 r.pos = s.angle;
                 r.vel = s.rate;
                 r.acc = s.accel;
@@ -172,7 +181,7 @@ impl Controller {
             None => None,
         };
         self.last_plan = plan;
-        if !self.started {
+        if law_reset {
             self.law.reset(est, &r, plan.as_ref());
             self.started = true;
         }

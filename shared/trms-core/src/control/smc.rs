@@ -57,7 +57,8 @@ impl Smc {
             delta1_filter_rad_s: Axes::splat(1.0),
         };
         Self {
-            back: Backstepping::new(map, gains, dt).expect("the Levant differentiator has no filter to design"),
+            back: Backstepping::new(map, gains, dt)
+                .expect("the Levant differentiator has no filter to design"),
             cfg,
             model,
         }

@@ -86,18 +86,13 @@ pub struct SmdoSmc {
     int_e: Axes<f64>,
     /// `e'(0) + 2 Lambda e(0)`, subtracted so that sigma(0) = 0.
     sigma_offset: Axes<f64>,
-    /// Whether the observer models the rotor reactions (`observer.model_rotor_reaction`).
-    observer_models_reaction: bool,
 }
 
 impl SmdoSmc {
-    /// `observer_models_reaction`: whether the observer models the rotor reactions (and its
-    /// SMDO estimates only the rest of the disturbance).
     pub fn new(
         model: Model,
         limits: ActuatorLimits,
         cfg: SmdoSmcConfig,
-        observer_models_reaction: bool,
         dt: f64,
     ) -> Result<Self, LtiError> {
         let map = ThrustMap::new(model, limits);
@@ -115,7 +110,6 @@ impl SmdoSmc {
             dt,
             int_e: Axes::splat(0.0),
             sigma_offset: Axes::splat(0.0),
-            observer_models_reaction,
         })
     }
 
@@ -124,24 +118,18 @@ impl SmdoSmc {
         let ed = r.vel - est.rate;
         self.int_e = Axes::splat(0.0);
         self.sigma_offset = ed + self.cfg.lambda * e * 2.0;
-        let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0), self.reaction(est, plan));
+        let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0), plan);
         self.back.reset(delta1, plan.map(|p| p.thrust));
     }
 
-    /// The rotor reaction accelerations the law treats as known. When the observer models
-    /// them (its SMDO then estimates the rest of `d` only), the law takes the plan's: the
-    /// reactions follow the other rotor's duty within a tick, and feeding back the estimated
-    /// ones couples the two axes' duties through the one-sample delay (a fast tail transient
-    /// asks the slow main rotor for thrust at once). Without a plan: the estimate's (zero
-    /// unless modelled), as the paper's law.
-    #[inline]
-    fn reaction(&self, est: &Estimate, plan: Option<&PlanSample>) -> Axes<f64> {
-        match plan {
-            Some(p) if self.observer_models_reaction => p.reaction,
-            _ => est.reaction,
-        }
-    }
-
+    /// Eq. 29. Without a plan, the model terms `f1`, `g1` are evaluated at the estimate (the
+    /// paper's feedback linearisation). With one they are the plan's: its thrust is what its
+    /// model needs there (rotor reactions and the disturbance it planned with included), and
+    /// the feedback adds the error terms and what the SMDO estimates beyond the plan's
+    /// disturbance, `delta1 = rho1_plan + g1_plan^-1 (2 L e' + L^2 e + K2 sigma + v_eq_hat
+    /// + d_plan)`. Linearising at the estimate instead would cancel gravity's own restoring
+    /// pull wherever the beam has been pushed off the plan (a lost share of thrust leaves it
+    /// low, where less thrust holds it), and would feed the rate estimate's noise through `f1`.
     #[inline]
     fn virtual_control(
         &self,
@@ -150,14 +138,17 @@ impl SmdoSmc {
         e: Axes<f64>,
         ed: Axes<f64>,
         sigma: Axes<f64>,
-        reaction: Axes<f64>,
+        plan: Option<&PlanSample>,
     ) -> Axes<f64> {
         let lam = self.cfg.lambda;
-        let f1 = self.model.f1(est.angle, est.rate, est.rotor) + reaction;
-        let g1 = self.back.guarded_g1(est.angle.v);
-        let raw =
-            (r.acc + lam * ed * 2.0 + lam * lam * e - f1 + est.disturbance + self.cfg.k2 * sigma)
-                / g1;
+        let feedback = lam * ed * 2.0 + lam * lam * e + self.cfg.k2 * sigma + est.disturbance;
+        let raw = match plan {
+            Some(p) => p.thrust + (feedback + p.disturbance) / self.back.guarded_g1(p.angle.v),
+            None => {
+                let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
+                (r.acc - f1 + feedback) / self.back.guarded_g1(est.angle.v)
+            }
+        };
         if self.cfg.clip_delta1 {
             self.back.map.clip_thrust(raw)
         } else {
@@ -172,7 +163,7 @@ impl SmdoSmc {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
-        let delta1 = self.virtual_control(est, r, e, ed, sigma, self.reaction(est, plan));
+        let delta1 = self.virtual_control(est, r, e, ed, sigma, plan);
         let duty = self
             .back
             .step(est, delta1, sigma, plan.map(|p| (p.thrust, p.thrust_rate)));

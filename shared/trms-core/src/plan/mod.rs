@@ -47,6 +47,16 @@ pub struct PlanConfig {
     pub duty_floor: f64,
     /// Projected Newton iterations of each QP.
     pub qp_iterations: u32,
+    /// Put the SMDO's disturbance estimate into the plan's model (a constant acceleration
+    /// over the horizon): the plan then re-plans around what the model misses, e.g. a lost
+    /// share of thrust, instead of leaving all of it to the feedback (offset-free MPC).
+    pub use_disturbance_estimate: bool,
+    /// A new plan starts from the rig's estimated state when it has left the plan by more
+    /// than this on either axis, rad (0: never): the plan then describes the recovery the
+    /// rig can make (a lost share of thrust, a push), not where it should have been.
+    pub resync_threshold_rad: f64,
+    /// Least time between two such new starts, s.
+    pub resync_holdoff_s: f64,
 }
 
 impl Default for PlanConfig {
@@ -55,10 +65,13 @@ impl Default for PlanConfig {
             enabled: true,
             block_s: 0.1,
             angle_weight: Axes::new(4.0, 1.0),
-            duty_rate_weight: Axes::new(1.0, 10.0),
+            duty_rate_weight: Axes::new(4.0, 10.0),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             qp_iterations: 8,
+            use_disturbance_estimate: true,
+            resync_threshold_rad: 0.04,
+            resync_holdoff_s: 1.0,
         }
     }
 }
@@ -84,9 +97,12 @@ pub struct PlanSample {
     /// `rho1(x3)` and its time derivative along the plan, N and N/s.
     pub thrust: Axes<f64>,
     pub thrust_rate: Axes<f64>,
-    /// The rotor reaction accelerations along the plan (the part of `accel` outside the
-    /// control model's `f1 + g1 rho1`), rad/s^2.
+    /// The rotor reaction accelerations along the plan (part of `accel` outside the control
+    /// model's `f1 + g1 rho1`), rad/s^2.
     pub reaction: Axes<f64>,
+    /// The disturbance acceleration the plan's model includes (zero unless it uses the
+    /// estimate), rad/s^2.
+    pub disturbance: Axes<f64>,
 }
 
 /// The planner of one loop.
@@ -108,6 +124,15 @@ pub struct Planner {
     z: [Axes<f64>; NK],
     segment_index: u64,
     segment: Segment,
+    /// The disturbance torque the plan's model includes (see `use_disturbance_estimate`).
+    load: Axes<f64>,
+    use_disturbance: bool,
+    resync_threshold_rad: f64,
+    resync_holdoff_ticks: u64,
+    /// Tick of the last (re)start from the rig's state.
+    last_start_k: u64,
+    /// The plan's angles at the last tick sampled.
+    last_angle: Axes<f64>,
     solve: Box<Solve>,
     started: bool,
 }
@@ -139,6 +164,12 @@ impl Planner {
             segment: Segment::Hold {
                 level_rad: Axes::splat(0.0),
             },
+            load: Axes::splat(0.0),
+            use_disturbance: cfg.use_disturbance_estimate,
+            resync_threshold_rad: cfg.resync_threshold_rad,
+            resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
+            last_start_k: 0,
+            last_angle: Axes::splat(0.0),
             solve: Box::new(Solve::new(block_ticks as f64 * dt)),
             started: false,
         }
@@ -156,22 +187,54 @@ impl Planner {
         self.u_next = self.limits_clamp(duty);
         self.segment_index = segment.0;
         self.segment = segment.1;
+        self.last_start_k = k;
+        self.last_angle = state.angle;
         self.new_block(k);
         self.started = true;
+    }
+
+    /// Starts a new plan at tick `k` from the rig's estimated `state` if the rig has left the
+    /// plan by more than the configured threshold (and the last start is the hold-off ago);
+    /// the planned duty carries on from where it is. Returns whether it did.
+    pub fn resync_if_left(&mut self, k: u64, state: &RateState) -> bool {
+        let off = (self.last_angle - state.angle).map(f64::abs);
+        let left = self.resync_threshold_rad > 0.0
+            && (off.h > self.resync_threshold_rad || off.v > self.resync_threshold_rad)
+            && k >= self.last_start_k + self.resync_holdoff_ticks
+            && self.next_k == k;
+        if left {
+            self.x = self.model.momentum_state(state).to_array();
+            self.u_next = self.duty_at_tick(k);
+            self.last_start_k = k;
+            self.new_block(k);
+        }
+        left
     }
 
     pub fn is_started(&self) -> bool {
         self.started
     }
 
-    /// The plan at tick `k` within `segment` (the reference's segment in force at `k`). Ticks
-    /// come in order; missed ticks are stepped through, so the plan never depends on timing.
+    /// The plan at tick `k` within `segment` (the reference's segment in force at `k`), with
+    /// `disturbance` the acceleration the model misses, as estimated now (rad/s^2; used when
+    /// configured). Ticks come in order; missed ticks are stepped through, so the plan never
+    /// depends on timing.
     #[inline]
-    pub fn sample(&mut self, k: u64, segment: impl Fn(u64) -> (u64, Segment)) -> PlanSample {
+    pub fn sample(
+        &mut self,
+        k: u64,
+        segment: impl Fn(u64) -> (u64, Segment),
+        disturbance: Axes<f64>,
+    ) -> PlanSample {
+        if self.use_disturbance && disturbance.is_finite() {
+            let pitch = self.x[1];
+            self.load = disturbance * Axes::new(self.model.j_h(pitch), self.model.j_v);
+        }
         while self.next_k < k {
             self.tick(segment(self.next_k));
         }
         let out = self.current(segment(k));
+        self.last_angle = out.angle;
         if self.next_k == k {
             self.tick_after_sample();
         }
@@ -202,8 +265,8 @@ impl Planner {
     fn tick_after_sample(&mut self) {
         let k = self.next_k;
         self.solve.unit(&self.model, &self.weights);
-        let (u0, u1) = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
-        self.x = solve::simulate_block(&self.model, &self.x, u0, u1, self.dt, 1);
+        let ramp = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
+        self.x = solve::simulate_block(&self.model, &self.x, ramp, self.load, self.dt, 1);
         self.next_k = k + 1;
     }
 
@@ -242,8 +305,13 @@ impl Planner {
 
     fn begin_iteration(&mut self, k: u64) {
         let t0 = (k + self.block_ticks) as f64 * self.dt;
-        self.solve
-            .begin(self.x, self.u_cur, self.u_next, self.z, t0, self.segment);
+        self.solve.begin(
+            self.x,
+            (self.u_cur, self.u_next),
+            self.z,
+            (t0, self.segment),
+            self.load,
+        );
     }
 
     /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
@@ -254,7 +322,9 @@ impl Planner {
     }
 
     fn limits_clamp(&self, u: Axes<f64>) -> Axes<f64> {
-        self.map.limits.clamp(u.map(|x| if x.is_finite() { x } else { 0.0 }))
+        self.map
+            .limits
+            .clamp(u.map(|x| if x.is_finite() { x } else { 0.0 }))
     }
 
     fn output(&self, k: u64) -> PlanSample {
@@ -264,7 +334,7 @@ impl Planner {
         let inp = PlantInputs {
             duty,
             thrust_scale: Axes::splat(1.0),
-            load_torque: Axes::splat(0.0),
+            load_torque: self.load,
         };
         let slope = m.thrust_slope(st.rotor);
         let reaction = m.rotor_reaction(st.angle.v, st.rotor, duty);
@@ -277,6 +347,7 @@ impl Planner {
             thrust: m.thrust(st.rotor),
             thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
             reaction,
+            disturbance: self.load / Axes::new(m.j_h(st.angle.v), m.j_v),
         }
     }
 }
@@ -304,7 +375,9 @@ mod tests {
         let dt = 1e-3;
         let seg = |k: u64| shape.segment(k as f64 * dt);
         p.reset(0, &x0, Axes::splat(0.0), seg(0));
-        (0..=(seconds / dt) as u64).map(|k| p.sample(k, seg)).collect()
+        (0..=(seconds / dt) as u64)
+            .map(|k| p.sample(k, seg, Axes::splat(0.0)))
+            .collect()
     }
 
     #[test]
@@ -345,7 +418,11 @@ mod tests {
         // Its acceleration is the derivative of its rate.
         for w in s.windows(2).step_by(1001) {
             let d = (w[1].rate - w[0].rate) / 1e-3;
-            assert!((d.v - w[0].accel.v).abs() < 0.02, "{d:?} vs {:?}", w[0].accel);
+            assert!(
+                (d.v - w[0].accel.v).abs() < 0.02,
+                "{d:?} vs {:?}",
+                w[0].accel
+            );
         }
     }
 
@@ -366,11 +443,12 @@ mod tests {
         let mut b = planner();
         a.reset(0, &x0, Axes::splat(0.0), seg(0));
         b.reset(0, &x0, Axes::splat(0.0), seg(0));
+        let d = Axes::splat(0.0);
         for k in 0..6000 {
-            a.sample(k, seg);
+            a.sample(k, seg, d);
         }
-        b.sample(0, seg);
-        b.sample(4999, seg);
-        assert_eq!(a.sample(6000, seg), b.sample(6000, seg));
+        b.sample(0, seg, d);
+        b.sample(4999, seg, d);
+        assert_eq!(a.sample(6000, seg, d), b.sample(6000, seg, d));
     }
 }

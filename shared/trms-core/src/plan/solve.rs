@@ -110,11 +110,12 @@ pub fn shift(u0: Axes<f64>, z: &[Axes<f64>; NK]) -> [Axes<f64>; NK] {
 }
 
 /// One block of the model under a duty ramp `u0 -> u1`, by RK4.
+/// `load` is a constant torque on the momenta (the estimated disturbance), N m.
 pub fn simulate_block(
     model: &Model,
     x: &[f64; 6],
-    u0: Axes<f64>,
-    u1: Axes<f64>,
+    (u0, u1): (Axes<f64>, Axes<f64>),
+    load: Axes<f64>,
     duration_s: f64,
     steps: usize,
 ) -> [f64; 6] {
@@ -122,12 +123,16 @@ pub fn simulate_block(
     let inp = |a: f64| PlantInputs {
         duty: u0 + (u1 - u0) * a,
         thrust_scale: Axes::splat(1.0),
-        load_torque: Axes::splat(0.0),
+        load_torque: load,
     };
     let mut x = *x;
     for s in 0..steps {
         let a0 = s as f64 / steps as f64;
-        let (ia, ib, ic) = (inp(a0), inp(a0 + 0.5 / steps as f64), inp(a0 + 1.0 / steps as f64));
+        let (ia, ib, ic) = (
+            inp(a0),
+            inp(a0 + 0.5 / steps as f64),
+            inp(a0 + 1.0 / steps as f64),
+        );
         let k1 = model.derivative(&x, &ia);
         let k2 = model.derivative(&add(&x, &k1, h / 2.0), &ib);
         let k3 = model.derivative(&add(&x, &k2, h / 2.0), &ib);
@@ -183,6 +188,8 @@ pub struct Solve {
     u0: Axes<f64>,
     t0: f64,
     segment: Segment,
+    /// The estimated disturbance, as a torque held over the horizon.
+    load: Axes<f64>,
     /// The knots being improved (the linearisation point).
     z: [Axes<f64>; NK],
     /// Horizon state at the current boundary and its sensitivity to the knots.
@@ -207,6 +214,7 @@ impl Solve {
             segment: Segment::Hold {
                 level_rad: Axes::splat(0.0),
             },
+            load: Axes::splat(0.0),
             z: [Axes::splat(0.0); NK],
             x: [0.0; 6],
             s: [[0.0; NV]; 6],
@@ -219,15 +227,14 @@ impl Solve {
 
     /// Starts an iteration for the horizon that begins after the block now running: plan
     /// state `x_now` with the ramp `u_cur -> u0` over this block, knots `z` after it, the
-    /// horizon starting at time `t0` within `segment`.
+    /// horizon starting at time `t0` within `segment`, under the constant torque `load`.
     pub fn begin(
         &mut self,
         x_now: [f64; 6],
-        u_cur: Axes<f64>,
-        u0: Axes<f64>,
+        (u_cur, u0): (Axes<f64>, Axes<f64>),
         z: [Axes<f64>; NK],
-        t0: f64,
-        segment: Segment,
+        (t0, segment): (f64, Segment),
+        load: Axes<f64>,
     ) {
         self.x_now = x_now;
         self.u_cur = u_cur;
@@ -235,6 +242,7 @@ impl Solve {
         self.z = z;
         self.t0 = t0;
         self.segment = segment;
+        self.load = load;
         self.stage = Stage::Predict;
     }
 
@@ -254,8 +262,8 @@ impl Solve {
                 self.x = simulate_block(
                     model,
                     &self.x_now,
-                    self.u_cur,
-                    self.u0,
+                    (self.u_cur, self.u0),
+                    self.load,
                     self.block_s,
                     SUBSTEPS,
                 );
@@ -298,16 +306,19 @@ impl Solve {
 
     /// Simulates horizon block `b`, linearises it and extends the sensitivities.
     fn horizon_block(&mut self, model: &Model, wts: &Weights, b: usize) {
-        let (ua, ub) = (duty_at(b, self.u0, &self.z), duty_at(b + 1, self.u0, &self.z));
+        let (ua, ub) = (
+            duty_at(b, self.u0, &self.z),
+            duty_at(b + 1, self.u0, &self.z),
+        );
         let (ac, bc) = model.jacobian(
             &self.x,
             &PlantInputs {
                 duty: ua,
                 thrust_scale: Axes::splat(1.0),
-                load_torque: Axes::splat(0.0),
+                load_torque: self.load,
             },
         );
-        self.x = simulate_block(model, &self.x, ua, ub, self.block_s, SUBSTEPS);
+        self.x = simulate_block(model, &self.x, (ua, ub), self.load, self.block_s, SUBSTEPS);
         // Discretisation: Ad = I + AT + (AT)^2/2 + (AT)^3/6; first-order-hold input matrices
         // B0 = T (I/2 + AT/6 + (AT)^2/24) B, B1 = T (I/2 + AT/3 + (AT)^2/8) B.
         let t = self.block_s;
@@ -361,12 +372,9 @@ impl Solve {
         self.s = s;
         // The cost rows at boundary b + 1: angle residuals, reweighted towards |e|.
         let r = self.segment.at(self.t0 + (b + 1) as f64 * self.block_s);
-        for (a, (x, rr, q)) in [
-            (self.x[0], r.h, wts.angle.h),
-            (self.x[1], r.v, wts.angle.v),
-        ]
-        .into_iter()
-        .enumerate()
+        for (a, (x, rr, q)) in [(self.x[0], r.h, wts.angle.h), (self.x[1], r.v, wts.angle.v)]
+            .into_iter()
+            .enumerate()
         {
             let e = x - rr;
             self.res[2 * b + a] = e;
@@ -471,7 +479,7 @@ mod tests {
             level_rad: Axes::splat(0.0),
         };
         let mut sv = Solve::new(0.1);
-        sv.begin(x0, u, u, z, 0.0, seg);
+        sv.begin(x0, (u, u), z, (0.0, seg), Axes::splat(0.0));
         sv.unit(&model, &wts); // predict
         let x_start = sv.x;
         for b in 0..BLOCKS {
@@ -487,8 +495,8 @@ mod tests {
                 x = simulate_block(
                     &model,
                     &x,
-                    duty_at(b, u, &zz),
-                    duty_at(b + 1, u, &zz),
+                    (duty_at(b, u, &zz), duty_at(b + 1, u, &zz)),
+                    Axes::splat(0.0),
                     0.1,
                     SUBSTEPS,
                 );
