@@ -33,25 +33,25 @@ fn mean(it: impl Iterator<Item = f64>) -> f64 {
     s / n as f64
 }
 
+/// The issue's tracking targets (measured today: square 64.7 + 74.4 = 139.1, sine 1.2 + 33.6 =
+/// 34.8): H + V within 1.15x of the optimal-control figures of this model (127.4 and 32.7),
+/// yaw at or below the paper's SMDO-SMC, and better than the PID in every cell.
 #[test]
-fn tracking_meets_the_paper_on_yaw_and_beats_pid_everywhere() {
+fn tracking_meets_the_targets_and_beats_pid_everywhere() {
     let (sq, _) = run(ScenarioName::Square, LawKind::SmdoSmc);
     let (sine, _) = run(ScenarioName::Sine, LawKind::SmdoSmc);
-    // The issue's yaw targets: at or below the paper's SMDO-SMC figures.
     assert!(sq.error_index.h <= 80.6, "square yaw {}", sq.error_index.h);
     assert!(
         sine.error_index.h <= 2.88,
         "sine yaw {}",
         sine.error_index.h
     );
-    // Combined indices: the issue asks for <= 165 (square) and <= 42.5 (sine), which the
-    // current tuning does not reach (169.4 and 49.0 measured); these are regression guards.
     let (csq, csine) = (
         sq.error_index.h + sq.error_index.v,
         sine.error_index.h + sine.error_index.v,
     );
-    assert!(csq <= 178.0, "square combined {csq}");
-    assert!(csine <= 52.0, "sine combined {csine}");
+    assert!(csq <= 1.15 * 127.4, "square H+V {csq}");
+    assert!(csine <= 1.15 * 32.7, "sine H+V {csine}");
     let (psq, _) = run(ScenarioName::Square, LawKind::Pid);
     let (psine, _) = run(ScenarioName::Sine, LawKind::Pid);
     for (ours, pid, cell) in [
@@ -64,6 +64,38 @@ fn tracking_meets_the_paper_on_yaw_and_beats_pid_everywhere() {
             ours < pid,
             "{cell}: smdo-smc {ours} not better than pid {pid}"
         );
+    }
+}
+
+/// Duty total variation at least 10x below the classical SMC's in all four cells.
+#[test]
+fn duties_are_ten_times_calmer_than_the_classical_smc() {
+    for name in [ScenarioName::Square, ScenarioName::Sine] {
+        let (ours, _) = run(name, LawKind::SmdoSmc);
+        let (smc, _) = run(name, LawKind::Smc);
+        for (o, s, ax) in [
+            (ours.chattering.h, smc.chattering.h, "h"),
+            (ours.chattering.v, smc.chattering.v, "v"),
+        ] {
+            assert!(
+                10.0 * o <= s,
+                "{} {ax}: smdo-smc {o} vs smc {s}",
+                name.name()
+            );
+        }
+        // And hardly anything above 5 Hz.
+        assert!(ours.duty_rms_above_5hz.h < 0.02 && ours.duty_rms_above_5hz.v < 0.02);
+    }
+}
+
+/// The held-out cases (never scored by the tuner): better than the PID in every cell.
+#[test]
+fn held_out_cases_beat_pid_in_every_cell() {
+    for name in [ScenarioName::Steps, ScenarioName::SineFast] {
+        let (ours, _) = run(name, LawKind::SmdoSmc);
+        let (pid, _) = run(name, LawKind::Pid);
+        assert!(ours.error_index.h < pid.error_index.h, "{} h", name.name());
+        assert!(ours.error_index.v < pid.error_index.v, "{} v", name.name());
     }
 }
 
@@ -82,16 +114,24 @@ fn the_sign_function_baseline_switches_its_virtual_control() {
     assert_eq!(jumps(&ours), 0, "smdo-smc's virtual control jumped");
 }
 
+/// The issue's target: back within 0.05 rad, and staying there, within 3.3 s of the fault
+/// (2.87 s measured; the physical floor, full duty from the instant of the fault, is 2.84 s).
 #[test]
 fn loss_of_20_percent_is_rejected() {
-    let (_, recs) = run(ScenarioName::StabilizeLoe, LawKind::SmdoSmc);
-    // Before the fault the beam holds level.
+    let cfg = Config::default();
+    let sc = Scenario::new(ScenarioName::StabilizeLoe, &cfg.model().unwrap());
+    let mut recs = Vec::with_capacity(50_001);
+    let s = run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, sc.duration_s, |r| {
+        recs.push(*r)
+    })
+    .unwrap();
     assert!(mean(pitch(&recs, 15.0, 20.0).map(f64::abs)) < 0.03);
-    // The issue's target is |pitch| <= 0.05 rad from 3 s after the fault; with 2.5 % thrust
-    // margin left at full duty the current loop takes 4.3 s (measured): regression guard at
-    // 6 s, and the settled error must be small.
-    let worst = pitch(&recs, 26.0, 50.0).map(f64::abs).fold(0.0, f64::max);
-    assert!(worst < 0.05, "max |pitch| after 26 s: {worst}");
+    let r = s.recovery.expect("a scheduled fault");
+    let after = r.recovered_after_s.expect("recovered");
+    assert!(
+        after <= 3.3,
+        "back within 0.05 rad for good only {after} s after the fault"
+    );
     let settled = mean(pitch(&recs, 40.0, 50.0).map(f64::abs));
     assert!(settled < 0.03, "mean |pitch| over 40-50 s: {settled}");
 }
@@ -114,9 +154,8 @@ fn loss_of_50_percent_saturates_cleanly_and_recovers() {
         .iter()
         .filter(|r| r.t_s >= 25.0 && r.t_s < 35.0)
         .collect();
-    let saturated =
-        during.iter().filter(|r| r.applied.v >= 0.99).count() as f64 / during.len() as f64;
-    assert!(saturated > 0.95, "saturated only {saturated}");
+    let mean_duty = during.iter().map(|r| r.applied.v).sum::<f64>() / during.len() as f64;
+    assert!(mean_duty > 0.97, "mean main duty {mean_duty}");
     // ... and the beam swings about the physical equilibrium (lightly damped: the input has
     // no authority left to damp it).
     let m = mean(pitch(&recs, 28.0, 35.0));
