@@ -35,8 +35,10 @@ enum Command {
     Log(cmd::log::LogArgs),
     /// Reproduce the paper's Tables 1 and 2 (square and sine, every controller).
     Tables(cmd::tables::TablesArgs),
-    /// Tune a controller's gains on the configured model (coordinate search).
+    /// Tune a controller's gains on the training cases (coordinate search, then evolution).
     Tune(cmd::tune::TuneArgs),
+    /// Monte-Carlo over the truth's physical parameters, the controller's model nominal.
+    Robust(cmd::robust::RobustArgs),
     /// Print the default configuration as TOML (a starting point for your own).
     Config(ConfigArgs),
 }
@@ -85,6 +87,7 @@ fn main() -> ExitCode {
         Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
+        Command::Robust(a) => cmd::robust::run(a),
         Command::Config(a) => print_config(&a),
     };
     match result {

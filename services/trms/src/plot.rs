@@ -341,3 +341,63 @@ pub fn latency(path: &Path, title: &str, series: &[Curve]) -> anyhow::Result<()>
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
+
+/// One histogram panel per series (name, values, a nominal value marked by a vertical line),
+/// 30 bins over the values' range.
+pub fn histogram(path: &Path, title: &str, series: &[(String, Vec<f64>, f64)]) -> anyhow::Result<()> {
+    ensure_font();
+    let root = BitMapBackend::new(path, (1000, 340 * series.len() as u32)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(e)?;
+    for (area, (name, values, nominal)) in root.split_evenly((series.len(), 1)).iter().zip(series) {
+        let finite: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        let lo = finite.iter().copied().fold(*nominal, f64::min);
+        let hi = finite.iter().copied().fold(*nominal, f64::max).max(lo + 1e-9);
+        let bins = 30;
+        let width = (hi - lo) / bins as f64;
+        let mut counts = vec![0u32; bins];
+        for x in &finite {
+            counts[(((x - lo) / width) as usize).min(bins - 1)] += 1;
+        }
+        let top = counts.iter().copied().max().unwrap_or(1).max(1);
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(lo..hi, 0u32..top + 1)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{name}: H + V error index"))
+            .y_desc("samples")
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+                let x0 = lo + i as f64 * width;
+                Rectangle::new([(x0, 0), (x0 + width, c)], ACT.filled())
+            }))
+            .map_err(e)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(*nominal, 0), (*nominal, top + 1)],
+                REF.stroke_width(2),
+            )))
+            .map_err(e)?
+            .label("nominal")
+            .legend(legend_line(REF));
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.6))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

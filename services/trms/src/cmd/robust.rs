@@ -1,0 +1,313 @@
+//! `trms robust`: Monte-Carlo over the truth's physical parameters with the controller's
+//! model held at the nominal set.
+//!
+//! Each sample multiplies the plant's masses, lengths, rotor time constants, frictions and the
+//! thrust-map scale `kbal` by independent factors uniform in `[1 - spread, 1 + spread]`
+//! (seeded: the same seed gives the same samples), while `[model]` keeps the nominal values,
+//! and runs the square and sine scenarios with the chosen controller and with the PID.
+//! "Bounded": |pitch| <= 1.2 rad and |yaw| <= 3.0 rad throughout (the rig's stops are near
+//! there; the model has none) and no NaN. "Beats PID": a lower H + V error index than the
+//! PID on both scenarios, on the same sample. Runs are spread over the cores.
+
+use super::sim::simulate;
+use super::{load_config, par_map};
+use crate::plot;
+use anyhow::{bail, Context};
+use clap::Args;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::path::PathBuf;
+use trms_core::config::Config;
+use trms_core::control::LawKind;
+use trms_core::params::{Params, ParamsOverride};
+use trms_core::scenario::ScenarioName;
+
+#[derive(Args)]
+pub struct RobustArgs {
+    /// Number of parameter samples.
+    #[arg(long, default_value_t = 200)]
+    samples: usize,
+    /// Largest relative change of each parameter (0.15 = +-15 %).
+    #[arg(long, default_value_t = 0.15)]
+    spread: f64,
+    /// Seed of the samples.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Control law: smdo-smc, pid or smc.
+    #[arg(long, default_value = "smdo-smc")]
+    controller: String,
+    /// Configuration (its [plant] is the nominal set the controller's model keeps).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Write samples.csv and a histogram of the error indices here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// The bounds of "bounded", rad.
+const PITCH_BOUND: f64 = 1.2;
+const YAW_BOUND: f64 = 3.0;
+
+type Knob = (&'static str, fn(&mut Params) -> &mut f64);
+
+/// The perturbed parameters: masses, lengths, rotor time constants, friction, thrust scale.
+const KNOBS: [Knob; 19] = [
+    ("m_mr", |p| &mut p.m_mr),
+    ("m_m", |p| &mut p.m_m),
+    ("m_tr", |p| &mut p.m_tr),
+    ("m_t", |p| &mut p.m_t),
+    ("m_cb", |p| &mut p.m_cb),
+    ("m_b", |p| &mut p.m_b),
+    ("m_ms", |p| &mut p.m_ms),
+    ("m_ts", |p| &mut p.m_ts),
+    ("l_m", |p| &mut p.l_m),
+    ("l_t", |p| &mut p.l_t),
+    ("l_b", |p| &mut p.l_b),
+    ("l_cb", |p| &mut p.l_cb),
+    ("r_ms", |p| &mut p.r_ms),
+    ("r_ts", |p| &mut p.r_ts),
+    ("t_mr", |p| &mut p.t_mr),
+    ("t_tr", |p| &mut p.t_tr),
+    ("f_v", |p| &mut p.f_v),
+    ("f_h", |p| &mut p.f_h),
+    ("kbal", |p| &mut p.kbal),
+];
+
+/// One sample's result.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Sample {
+    index: usize,
+    /// Error indices: square h, v, sine h, v (the chosen law, then the PID).
+    law: [f64; 4],
+    pid: [f64; 4],
+    bounded: bool,
+    beats_pid: bool,
+}
+
+#[derive(Serialize)]
+struct Percentiles {
+    p50: f64,
+    p90: f64,
+    max: f64,
+}
+
+#[derive(Serialize)]
+struct Axis {
+    h: Percentiles,
+    v: Percentiles,
+    /// H + V.
+    sum: Percentiles,
+    /// H + V of the nominal (unperturbed) truth.
+    nominal_sum: f64,
+}
+
+#[derive(Serialize)]
+struct ErrorIndex {
+    square: Axis,
+    sine: Axis,
+}
+
+#[derive(Serialize)]
+struct Report {
+    samples: usize,
+    spread: f64,
+    seed: u64,
+    controller: &'static str,
+    bounded_fraction: f64,
+    beats_pid_fraction: f64,
+    error_index: ErrorIndex,
+    wall_time_s: f64,
+}
+
+/// The truth of sample `i`: every knob scaled by its own factor.
+fn perturbed(nominal: &Params, seed: u64, i: usize, spread: f64) -> (Params, [f64; 19]) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let mut p = *nominal;
+    let mut factors = [1.0; 19];
+    for ((_, get), f) in KNOBS.iter().zip(factors.iter_mut()) {
+        *f = 1.0 + rng.gen_range(-spread..=spread);
+        *get(&mut p) *= *f;
+    }
+    (p, factors)
+}
+
+/// Runs square and sine with `law`: (indices, bounded).
+fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<([f64; 4], bool)> {
+    let mut out = [0.0; 4];
+    let mut bounded = true;
+    for (j, sc) in [ScenarioName::Square, ScenarioName::Sine].into_iter().enumerate() {
+        let (s, _) = simulate(cfg, sc, law, None, false)?;
+        out[2 * j] = s.indices.error_index.h;
+        out[2 * j + 1] = s.indices.error_index.v;
+        bounded &= !s.diverged
+            && s.max_abs_angle.v <= PITCH_BOUND
+            && s.max_abs_angle.h <= YAW_BOUND
+            && s.indices.error_index.is_finite();
+    }
+    Ok((out, bounded))
+}
+
+fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Percentiles {
+        p50: at(0.5),
+        p90: at(0.9),
+        max: *v.last().expect("at least one sample"),
+    }
+}
+
+pub fn run(a: RobustArgs) -> anyhow::Result<()> {
+    let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
+    if a.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    if !(a.spread.is_finite() && (0.0..1.0).contains(&a.spread)) {
+        bail!("--spread must be in [0, 1), got {}", a.spread);
+    }
+    let start = std::time::Instant::now();
+    let base = load_config(a.config.as_deref())?;
+    let nominal = base.controller_params();
+    let configs: Vec<(usize, Config, [f64; 19])> = (0..a.samples)
+        .map(|i| {
+            let (truth, factors) = perturbed(&nominal, a.seed, i, a.spread);
+            let cfg = Config {
+                plant: truth,
+                model: ParamsOverride::all(&nominal),
+                ..base
+            };
+            (i, cfg, factors)
+        })
+        .collect();
+    for (i, c, _) in &configs {
+        c.validate().with_context(|| format!("sample {i}"))?;
+    }
+    // Two runs per job (law, PID) so both cores stay busy.
+    let results = par_map(&configs, |(i, cfg, _)| -> anyhow::Result<Sample> {
+        let (ours, bounded) = run_pair(cfg, law)?;
+        let (pid, _) = run_pair(cfg, LawKind::Pid)?;
+        let sum = |x: &[f64; 4], j: usize| x[2 * j] + x[2 * j + 1];
+        Ok(Sample {
+            index: *i,
+            law: ours,
+            pid,
+            bounded,
+            beats_pid: (0..2).all(|j| sum(&ours, j) < sum(&pid, j)),
+        })
+    });
+    let samples: Vec<Sample> = results.into_iter().collect::<anyhow::Result<_>>()?;
+    let (nominal_run, _) = run_pair(&base, law)?;
+    let n = samples.len() as f64;
+    let col = |j: usize| samples.iter().map(|s| s.law[j]).collect::<Vec<f64>>();
+    let sums = |j: usize| {
+        samples
+            .iter()
+            .map(|s| s.law[2 * j] + s.law[2 * j + 1])
+            .collect::<Vec<f64>>()
+    };
+    let axis = |j: usize| Axis {
+        h: percentiles(col(2 * j)),
+        v: percentiles(col(2 * j + 1)),
+        sum: percentiles(sums(j)),
+        nominal_sum: nominal_run[2 * j] + nominal_run[2 * j + 1],
+    };
+    let report = Report {
+        samples: samples.len(),
+        spread: a.spread,
+        seed: a.seed,
+        controller: law.name(),
+        bounded_fraction: samples.iter().filter(|s| s.bounded).count() as f64 / n,
+        beats_pid_fraction: samples.iter().filter(|s| s.beats_pid).count() as f64 / n,
+        error_index: ErrorIndex {
+            square: axis(0),
+            sine: axis(1),
+        },
+        wall_time_s: start.elapsed().as_secs_f64(),
+    };
+    if let Some(dir) = &a.out {
+        write_out(dir, &configs, &samples, &report)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_human(&report);
+    }
+    Ok(())
+}
+
+fn print_human(r: &Report) {
+    println!(
+        "{} samples, parameters +-{:.0} % (seed {}), {}: bounded {:.1} %, beats PID {:.1} % ({:.1} s)",
+        r.samples,
+        r.spread * 100.0,
+        r.seed,
+        r.controller,
+        r.bounded_fraction * 100.0,
+        r.beats_pid_fraction * 100.0,
+        r.wall_time_s
+    );
+    for (name, a) in [("square", &r.error_index.square), ("sine", &r.error_index.sine)] {
+        println!(
+            "  {name:<7} H+V p50 {:.1}  p90 {:.1} ({:.2}x nominal {:.1})  max {:.1};  H p90 {:.1}, V p90 {:.1}",
+            a.sum.p50,
+            a.sum.p90,
+            a.sum.p90 / a.nominal_sum,
+            a.nominal_sum,
+            a.sum.max,
+            a.h.p90,
+            a.v.p90
+        );
+    }
+}
+
+fn write_out(
+    dir: &std::path::Path,
+    configs: &[(usize, Config, [f64; 19])],
+    samples: &[Sample],
+    report: &Report,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = dir.join("samples.csv");
+    let mut w = csv::Writer::from_path(&path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let mut header: Vec<String> = vec!["sample".into()];
+    header.extend(KNOBS.iter().map(|(n, _)| format!("factor_{n}")));
+    for who in ["law", "pid"] {
+        for c in ["square_h", "square_v", "sine_h", "sine_v"] {
+            header.push(format!("{who}_{c}"));
+        }
+    }
+    header.extend(["bounded".into(), "beats_pid".into()]);
+    w.write_record(&header)?;
+    for ((_, _, factors), s) in configs.iter().zip(samples) {
+        let mut rec: Vec<String> = vec![s.index.to_string()];
+        rec.extend(factors.iter().map(|f| format!("{f:.6}")));
+        rec.extend(s.law.iter().chain(&s.pid).map(|x| format!("{x:.4}")));
+        rec.extend([s.bounded.to_string(), s.beats_pid.to_string()]);
+        w.write_record(&rec)?;
+    }
+    w.flush()?;
+    let sums = |j: usize| -> Vec<f64> {
+        samples
+            .iter()
+            .map(|s| s.law[2 * j] + s.law[2 * j + 1])
+            .collect()
+    };
+    plot::histogram(
+        &dir.join("error-index-hist.png"),
+        &format!(
+            "{} samples, parameters +-{:.0} %: H + V error index ({})",
+            report.samples,
+            report.spread * 100.0,
+            report.controller
+        ),
+        &[
+            ("square".to_string(), sums(0), report.error_index.square.nominal_sum),
+            ("sine".to_string(), sums(1), report.error_index.sine.nominal_sum),
+        ],
+    )
+}
