@@ -142,16 +142,19 @@ fn tables_json_has_every_cell() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let rows = v["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 12);
-    for r in ["square", "sine"] {
+    // Five cases (the paper's two, three held out from tuning) x four controllers x two axes.
+    assert_eq!(rows.len(), 40);
+    for r in ["square", "sine", "steps", "sine-fast", "square-noise"] {
         for ax in ["h", "v"] {
-            for c in ["smdo-smc", "pid", "smc"] {
+            for c in ["smdo-smc", "smdo-smc-paper", "pid", "smc"] {
                 let row = rows
                     .iter()
                     .find(|x| x["reference"] == r && x["axis"] == ax && x["controller"] == c)
                     .unwrap_or_else(|| panic!("{r}/{ax}/{c} missing"));
                 assert!(row["error_index"].as_f64().unwrap().is_finite());
                 assert!(row["control_index"].as_f64().unwrap().is_finite());
+                assert!(row["chattering"].as_f64().unwrap().is_finite());
+                assert_eq!(row["held_out"], !matches!(r, "square" | "sine"));
             }
         }
     }

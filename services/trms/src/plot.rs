@@ -344,7 +344,11 @@ pub fn latency(path: &Path, title: &str, series: &[Curve]) -> anyhow::Result<()>
 
 /// One histogram panel per series (name, values, a nominal value marked by a vertical line),
 /// 30 bins over the values' range.
-pub fn histogram(path: &Path, title: &str, series: &[(String, Vec<f64>, f64)]) -> anyhow::Result<()> {
+pub fn histogram(
+    path: &Path,
+    title: &str,
+    series: &[(String, Vec<f64>, f64)],
+) -> anyhow::Result<()> {
     ensure_font();
     let root = BitMapBackend::new(path, (1000, 340 * series.len() as u32)).into_drawing_area();
     let e = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e}", path.display());
@@ -353,7 +357,11 @@ pub fn histogram(path: &Path, title: &str, series: &[(String, Vec<f64>, f64)]) -
     for (area, (name, values, nominal)) in root.split_evenly((series.len(), 1)).iter().zip(series) {
         let finite: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         let lo = finite.iter().copied().fold(*nominal, f64::min);
-        let hi = finite.iter().copied().fold(*nominal, f64::max).max(lo + 1e-9);
+        let hi = finite
+            .iter()
+            .copied()
+            .fold(*nominal, f64::max)
+            .max(lo + 1e-9);
         let bins = 30;
         let width = (hi - lo) / bins as f64;
         let mut counts = vec![0u32; bins];

@@ -139,7 +139,10 @@ fn perturbed(nominal: &Params, seed: u64, i: usize, spread: f64) -> (Params, [f6
 fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<([f64; 4], bool)> {
     let mut out = [0.0; 4];
     let mut bounded = true;
-    for (j, sc) in [ScenarioName::Square, ScenarioName::Sine].into_iter().enumerate() {
+    for (j, sc) in [ScenarioName::Square, ScenarioName::Sine]
+        .into_iter()
+        .enumerate()
+    {
         let (s, _) = simulate(cfg, sc, law, None, false)?;
         out[2 * j] = s.indices.error_index.h;
         out[2 * j + 1] = s.indices.error_index.v;
@@ -250,7 +253,10 @@ fn print_human(r: &Report) {
         r.beats_pid_fraction * 100.0,
         r.wall_time_s
     );
-    for (name, a) in [("square", &r.error_index.square), ("sine", &r.error_index.sine)] {
+    for (name, a) in [
+        ("square", &r.error_index.square),
+        ("sine", &r.error_index.sine),
+    ] {
         println!(
             "  {name:<7} H+V p50 {:.1}  p90 {:.1} ({:.2}x nominal {:.1})  max {:.1};  H p90 {:.1}, V p90 {:.1}",
             a.sum.p50,
@@ -306,8 +312,16 @@ fn write_out(
             report.controller
         ),
         &[
-            ("square".to_string(), sums(0), report.error_index.square.nominal_sum),
-            ("sine".to_string(), sums(1), report.error_index.sine.nominal_sum),
+            (
+                "square".to_string(),
+                sums(0),
+                report.error_index.square.nominal_sum,
+            ),
+            (
+                "sine".to_string(),
+                sums(1),
+                report.error_index.sine.nominal_sum,
+            ),
         ],
     )
 }

@@ -182,8 +182,20 @@ pub fn run(a: TablesArgs) -> anyhow::Result<()> {
         let s = s?;
         let i = &s.indices;
         for (axis, e, c, ch, hf) in [
-            ("h", i.error_index.h, i.control_index.h, i.chattering.h, i.duty_rms_above_5hz.h),
-            ("v", i.error_index.v, i.control_index.v, i.chattering.v, i.duty_rms_above_5hz.v),
+            (
+                "h",
+                i.error_index.h,
+                i.control_index.h,
+                i.chattering.h,
+                i.duty_rms_above_5hz.h,
+            ),
+            (
+                "v",
+                i.error_index.v,
+                i.control_index.v,
+                i.chattering.v,
+                i.duty_rms_above_5hz.v,
+            ),
         ] {
             rows.push(Row {
                 reference: case.reference,
@@ -241,7 +253,8 @@ fn print_human(rows: &[Row], faults: &[FaultRow], ideal: bool) {
         ours(r, ax, c, |x| x.error_index)
     });
     for r in ["square", "sine"] {
-        let sum = |c: Column| ours(r, "h", c, |x| x.error_index) + ours(r, "v", c, |x| x.error_index);
+        let sum =
+            |c: Column| ours(r, "h", c, |x| x.error_index) + ours(r, "v", c, |x| x.error_index);
         println!(
             "  {r:<7}H+V: smdo-smc {:.1}, smdo-smc-paper {:.1}, pid {:.1}, smc {:.1}",
             sum(Column::ALL[0]),
@@ -321,7 +334,17 @@ fn print_table(
     };
     println!(
         "{:<7}{:<5}{:>9}{:>9}{:>9}{:>9}{:>10} | {:>9}{:>9}{:>9}{:>9}{opt_head}",
-        "ref", "axis", "PID*", "C-RGA*", "M-RGA*", "ASOSM*", "SMDO-SMC*", "smdo-smc", "paper", "pid", "smc"
+        "ref",
+        "axis",
+        "PID*",
+        "C-RGA*",
+        "M-RGA*",
+        "ASOSM*",
+        "SMDO-SMC*",
+        "smdo-smc",
+        "paper",
+        "pid",
+        "smc"
     );
     for ((r, ax, p), opt) in paper.iter().zip(optimal) {
         let opt = opt.map(|o| format!(" | {o:>8.1}")).unwrap_or_default();
