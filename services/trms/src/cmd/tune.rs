@@ -1,16 +1,18 @@
 //! `trms tune`: coordinate search over a controller's gains on this rig's model.
 //!
-//! How the built-in gains were chosen, and how a lab re-tunes for its own parameter set.
-//! The objective is the weighted sum of the error indices (both axes) of the square and sine
-//! scenarios (optionally plus stabilize-loe's), plus `chatter_weight` times the sum of the chattering indices, evaluated with
+//! How a lab re-tunes for its own parameter set. The objective is scored on the training
+//! cases only (`ScenarioName::TRAINING`: other amplitudes, periods, steps and fault time than
+//! any reported scenario, so the tuner never scores the figures it is judged by): the weighted
+//! error indices, plus `chatter_weight` times the duty total variation, plus
+//! `recovery_weight` times the fault case's recovery time, evaluated with
 //! the configured sensor model in the loop (tuning with ideal measurement gives gains that
 //! limit-cycle once angles are quantized). A diverged run scores 1e9. The search multiplies
 //! and divides each gain by a factor, keeps what improves the objective, and halves the
 //! factor's logarithm when a full sweep finds nothing; then a seeded (1+1) evolution strategy
 //! perturbs all gains at once to leave the valleys where coordinate search stalls.
 
-use super::load_config;
 use super::sim::simulate;
+use super::{load_config, par_map};
 use anyhow::bail;
 use clap::Args;
 use rand::SeedableRng;
@@ -35,12 +37,12 @@ pub struct TuneArgs {
     /// Weight of the chattering index in the objective.
     #[arg(long, default_value_t = 2.0)]
     chatter_weight: f64,
-    /// Weights of the error indices square h, square v, sine h, sine v in the objective.
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 1.0, 1.0, 1.0])]
+    /// Weights of the yaw and pitch error indices in the objective.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 1.0])]
     weights: Vec<f64>,
-    /// Also score the stabilize-loe scenario (its error index, both axes, weight 1).
-    #[arg(long)]
-    with_loe: bool,
+    /// Weight of the fault case's recovery time (s) in the objective.
+    #[arg(long, default_value_t = 10.0)]
+    recovery_weight: f64,
     /// Also score each candidate with this many replicas whose sensors add 1e-4 rad of noise
     /// (other seeds), and average: favours gains that are good, not lucky.
     #[arg(long, default_value_t = 0)]
@@ -161,36 +163,26 @@ fn evaluate(cfg: &Config, law: LawKind, a: &TuneArgs) -> Option<(f64, [f64; 4])>
 }
 
 fn evaluate_one(cfg: &Config, law: LawKind, a: &TuneArgs) -> Option<(f64, [f64; 4])> {
-    let run = |sc| simulate(cfg, sc, law, None, false).ok().map(|r| r.0);
-    let (sq, sine, loe) = std::thread::scope(|s| {
-        let h = s.spawn(|| run(ScenarioName::Square));
-        let loe = a
-            .with_loe
-            .then(|| run(ScenarioName::StabilizeLoe))
-            .flatten();
-        let b = run(ScenarioName::Sine);
-        (h.join().ok().flatten(), b, loe)
+    // The training cases only: never a scenario any table or test reports.
+    let runs = par_map(&ScenarioName::TRAINING, |sc| {
+        simulate(cfg, *sc, law, None, false).ok().map(|r| r.0)
     });
-    let (sq, sine) = (sq?, sine?);
-    if sq.diverged || sine.diverged || loe.as_ref().is_some_and(|l| l.diverged) {
-        return Some((1e9, [f64::NAN; 4]));
-    }
-    let (i, j) = (&sq.indices, &sine.indices);
-    let parts = [
-        i.error_index.h,
-        i.error_index.v,
-        j.error_index.h,
-        j.error_index.v,
-    ];
-    let chat = i.chattering.h + i.chattering.v + j.chattering.h + j.chattering.v;
-    let mut obj = parts
-        .iter()
-        .zip(&a.weights)
-        .map(|(p, w)| p * w)
-        .sum::<f64>()
-        + a.chatter_weight * chat;
-    if let Some(l) = loe {
-        obj += l.indices.error_index.h + l.indices.error_index.v;
+    let mut obj = 0.0;
+    let mut parts = [0.0; 4];
+    for (k, r) in runs.into_iter().enumerate() {
+        let r = r?;
+        if r.diverged || r.max_abs_angle.v > 1.2 {
+            return Some((1e9, [f64::NAN; 4]));
+        }
+        let i = &r.indices;
+        parts[k] = i.error_index.h + i.error_index.v;
+        obj += a.weights[0] * i.error_index.h
+            + a.weights[1] * i.error_index.v
+            + a.chatter_weight * (i.chattering.h + i.chattering.v);
+        if let Some(rec) = r.recovery {
+            // Seconds until back within the band for good; the rest of the run if never.
+            obj += a.recovery_weight * rec.recovered_after_s.unwrap_or(35.0);
+        }
     }
     Some((if obj.is_finite() { obj } else { 1e9 }, parts))
 }
@@ -206,8 +198,8 @@ fn round3(x: f64) -> f64 {
 
 pub fn run(a: TuneArgs) -> anyhow::Result<()> {
     let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
-    if a.weights.len() != 4 || a.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
-        bail!("--weights needs 4 non-negative numbers");
+    if a.weights.len() != 2 || a.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
+        bail!("--weights needs 2 non-negative numbers (yaw, pitch)");
     }
     let mut cfg = load_config(a.config.as_deref())?;
     let knobs = knobs(law, a.prefilter);
@@ -215,7 +207,7 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
         bail!("the starting configuration does not run");
     };
     eprintln!(
-        "start: objective {best:.2}  (square {:.1}/{:.1}, sine {:.1}/{:.1})",
+        "start: objective {best:.2}  (H+V train-square {:.1}, train-sine {:.1}, train-steps {:.1}, train-loe {:.1})",
         parts[0], parts[1], parts[2], parts[3]
     );
     let mut evals = 1;
@@ -223,7 +215,7 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
     let report = |evals: usize, what: &str, obj: f64, p: &[f64; 4]| {
         bar.set_position(evals as u64);
         bar.println(format!(
-            "{evals:>4}: {what}: objective {obj:.2} (square {:.1}/{:.1}, sine {:.1}/{:.1})",
+            "{evals:>4}: {what}: objective {obj:.2} (H+V {:.1} {:.1} {:.1} {:.1})",
             p[0], p[1], p[2], p[3]
         ));
     };
@@ -283,7 +275,7 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
         law.name()
     );
     println!(
-        "# error indices: square h {:.2} v {:.2}, sine h {:.2} v {:.2}",
+        "# H+V error indices: train-square {:.2}, train-sine {:.2}, train-steps {:.2}, train-loe {:.2}",
         parts[0], parts[1], parts[2], parts[3]
     );
     for (name, get) in &knobs {
