@@ -68,6 +68,8 @@ impl Steps {
 }
 
 /// The raw reference.
+// The steps' fixed storage keeps the shape `Copy` and its use free of allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// `amp * sgn(sin(2 pi f t))`, starting high at t = 0.

@@ -8,6 +8,9 @@
 //! per tick. `H` must be symmetric positive definite (the planner's duty-rate penalty makes
 //! it so); an iteration that cannot factor its block stops the solve where it is.
 
+// Small dense linear algebra reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 /// The problem and the iterate. `N` variables.
 #[derive(Debug, Clone)]
 pub struct BoxQp<const N: usize> {

@@ -14,6 +14,9 @@
 //! The units, in order (one per tick): predict the next boundary; each horizon block; each
 //! pair of rows of the Hessian; the gradient and bounds; each projected Newton iteration.
 
+// Small dense linear algebra reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use super::qp::BoxQp;
 use crate::axes::Axes;
 use crate::model::{Model, PlantInputs};
