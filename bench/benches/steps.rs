@@ -1,5 +1,7 @@
 //! Micro-benchmarks of every step function of the control core, and whole-scenario
-//! throughput. Run with `cargo bench -p trms-bench`; criterion reports medians with
+//! throughput. The SMDO-SMC benches run the default configuration, so they include the
+//! planner's per-tick work (one unit of its optimisation and one step of its model), averaged
+//! over the ticks criterion runs; `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`; criterion reports medians with
 //! confidence intervals in `target/criterion/`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -82,6 +84,18 @@ fn observer_controller(c: &mut Criterion) {
             m.angle.h = 1e-4 * (k % 100) as f64;
             let e = obs.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
             ctl.step(k, &e)
+        })
+    });
+    // The paper's law (no plan, Levant rates) in the same session, as the baseline.
+    let paper = cfg.with_paper_law();
+    let (mut pobs, mut pctl) = build_loop(&paper, &sc, LawKind::SmdoSmc).unwrap();
+    pobs.step(&m, None);
+    c.bench_function("observer_plus_controller_step_paper_law", |b| {
+        b.iter(|| {
+            k += 1;
+            m.angle.h = 1e-4 * (k % 100) as f64;
+            let e = pobs.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
+            pctl.step(k, &e)
         })
     });
     for law in [LawKind::Pid, LawKind::Smc] {
