@@ -9,7 +9,6 @@ use std::time::Duration;
 use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Stamp};
 use trms_contract::summary::ObserverSummary;
 use trms_contract::topic::ServiceId;
-use trms_core::observer::Observer;
 use trms_core::Axes;
 use trms_runtime::clock::now_ns;
 use trms_runtime::health::Figures;

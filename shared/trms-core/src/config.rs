@@ -10,7 +10,8 @@ use crate::axes::Axes;
 use crate::control::{ActuatorLimits, PidConfig, SmcConfig, SmdoSmcConfig};
 use crate::model::Model;
 use crate::observer::ObserverConfig;
-use crate::params::{Params, ParamsError};
+use crate::params::{Params, ParamsError, ParamsOverride};
+use crate::plan::PlanConfig;
 use crate::plant::{Faults, SensorConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -75,7 +76,11 @@ impl Default for IndexConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// The simulated truth: what the plant integrates.
     pub plant: Params,
+    /// What the observer and the controller believe, where it differs from `[plant]` (keys it
+    /// does not set are `[plant]`'s): model mismatch as an input.
+    pub model: ParamsOverride,
     #[serde(rename = "loop")]
     pub loop_: LoopConfig,
     pub sensor: SensorConfig,
@@ -84,6 +89,8 @@ pub struct Config {
     pub observer: ObserverConfig,
     pub actuator: ActuatorLimits,
     pub reference: ReferenceConfig,
+    /// The feed-forward plan through the rotor lag (SMDO-SMC).
+    pub plan: PlanConfig,
     pub smdo_smc: SmdoSmcConfig,
     pub pid: PidConfig,
     pub smc: SmcConfig,
@@ -96,6 +103,8 @@ pub enum ConfigError {
     Parse(String),
     #[error("plant: {0}")]
     Params(#[from] ParamsError),
+    #[error("model: {0}")]
+    ModelParams(ParamsError),
     #[error("{key}: {reason}")]
     Invalid { key: &'static str, reason: String },
 }
@@ -137,12 +146,41 @@ impl Config {
         toml::to_string(self).expect("config serialises")
     }
 
+    /// The same configuration with the paper's SMDO-SMC in place of this project's: no plan
+    /// (the prefiltered reference), the paper's observer (Levant rates, rotor reactions left
+    /// to the SMDO) and its gains. What `trms tables` shows as `smdo-smc-paper`.
+    pub fn with_paper_law(&self) -> Config {
+        Config {
+            observer: ObserverConfig::paper(),
+            smdo_smc: SmdoSmcConfig::paper(),
+            plan: PlanConfig {
+                enabled: false,
+                ..self.plan
+            },
+            ..*self
+        }
+    }
+
+    /// The truth: the model the simulated plant integrates (`[plant]`).
     pub fn model(&self) -> Result<Model, ConfigError> {
         Ok(Model::new(self.plant)?)
     }
 
+    /// The parameters the observer and the controller use: `[model]` over `[plant]`.
+    pub fn controller_params(&self) -> Params {
+        self.model.apply(&self.plant)
+    }
+
+    /// The model the observer and the controller use (`[model]` over `[plant]`).
+    pub fn controller_model(&self) -> Result<Model, ConfigError> {
+        Model::new(self.controller_params()).map_err(ConfigError::ModelParams)
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.plant.validate()?;
+        self.controller_params()
+            .validate()
+            .map_err(ConfigError::ModelParams)?;
         positive("loop.rate_hz", self.loop_.rate_hz)?;
         if self.loop_.plant_substeps == 0 {
             return Err(invalid("loop.plant_substeps", "must be at least 1"));
@@ -165,6 +203,12 @@ impl Config {
                 "must be a non-negative number",
             ));
         }
+        if self.sensor.encoder_ppr == 0 {
+            return Err(invalid(
+                "sensor.encoder_ppr",
+                "must be at least 1 count per revolution (for unquantized angles, set sensor.ideal = true)",
+            ));
+        }
         if !self.sensor.noise_std_rad.is_finite() || self.sensor.noise_std_rad < 0.0 {
             return Err(invalid(
                 "sensor.noise_std_rad",
@@ -173,6 +217,10 @@ impl Config {
         }
         let o = &self.observer;
         positive_axes("observer.rate_lipschitz", o.rate_lipschitz)?;
+        positive_axes(
+            "observer.rate_observer_bandwidth_rad_s",
+            o.rate_observer_bandwidth_rad_s,
+        )?;
         positive_axes("observer.smdo_k1", o.smdo_k1)?;
         positive_axes("observer.smdo_gamma_s", o.smdo_gamma_s)?;
         let a = &self.actuator;
@@ -195,7 +243,9 @@ impl Config {
             "reference.prefilter_omega_rad_s",
             self.reference.prefilter_omega_rad_s,
         )?;
+        self.validate_plan()?;
         let s = &self.smdo_smc;
+        positive_axes("smdo_smc.delta1_filter_rad_s", s.delta1_filter_rad_s)?;
         positive_axes("smdo_smc.lambda", s.lambda)?;
         positive_axes("smdo_smc.k2", s.k2)?;
         positive_axes("smdo_smc.k3", s.k3)?;
@@ -242,6 +292,49 @@ impl Config {
                 }
                 window(key, l.start_s, l.end_s)?;
             }
+        }
+        Ok(())
+    }
+}
+
+impl Config {
+    fn validate_plan(&self) -> Result<(), ConfigError> {
+        let p = &self.plan;
+        positive("plan.block_s", p.block_s)?;
+        let ticks = p.block_s / self.loop_.dt();
+        if (ticks - ticks.round()).abs() > 1e-6 || (ticks.round() as usize) < p.units() {
+            return Err(invalid(
+                "plan.block_s",
+                format!(
+                    "must be a whole number of control periods and at least {} of them (one \
+                     per unit of an iteration), got {} s",
+                    p.units(),
+                    p.block_s
+                ),
+            ));
+        }
+        for (key, v) in [
+            ("plan.angle_weight", p.angle_weight),
+            ("plan.duty_rate_weight", p.duty_rate_weight),
+        ] {
+            positive_axes(key, v)?;
+        }
+        positive("plan.angle_floor_rad", p.angle_floor_rad)?;
+        if !(p.resync_threshold_rad.is_finite() && p.resync_threshold_rad >= 0.0) {
+            return Err(invalid(
+                "plan.resync_threshold_rad",
+                "must be a non-negative number (0: never)",
+            ));
+        }
+        if !(p.resync_holdoff_s.is_finite() && p.resync_holdoff_s >= 0.0) {
+            return Err(invalid(
+                "plan.resync_holdoff_s",
+                "must be a non-negative number",
+            ));
+        }
+        positive("plan.duty_floor", p.duty_floor)?;
+        if p.qp_iterations == 0 {
+            return Err(invalid("plan.qp_iterations", "must be at least 1"));
         }
         Ok(())
     }
@@ -311,6 +404,11 @@ mod tests {
             ("[plant]\nt_tr = 0\n", "t_tr"),
             ("[plant]\nf_v = -1.0\n", "f_v"),
             ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
+            ("[sensor]\nencoder_ppr = 0\n", "sensor.encoder_ppr"),
+            ("[plan]\nblock_s = 0.01\n", "plan.block_s"),
+            ("[plan]\nblock_s = 0.1005\n", "plan.block_s"),
+            ("[model]\nt_mr = -1.0\n", "model: parameter `t_mr`"),
+            ("[model]\nt_mrr = 1.0\n", "t_mrr"),
             ("[loop]\nrate_hz = 1234\n", "indices.sample_period_s"),
             (
                 "[observer]\nsmdo_gamma_s = { h = 0.05, v = -1 }\n",
@@ -328,6 +426,36 @@ mod tests {
             let e = Config::from_toml_str(src).unwrap_err().to_string();
             assert!(e.contains(key), "{src}: {e}");
         }
+    }
+
+    #[test]
+    fn the_model_section_overrides_the_plant_for_the_controller_only() {
+        let c = Config::from_toml_str("[plant]\nt_mr = 1.2\n[model]\nt_mr = 1.5\nf_v = 0.01\n")
+            .unwrap();
+        assert_eq!(c.model().unwrap().p.t_mr, 1.2);
+        let m = c.controller_model().unwrap();
+        assert_eq!((m.p.t_mr, m.p.f_v), (1.5, 0.01));
+        assert_eq!(m.p.t_tr, Params::default().t_tr);
+        // Without [model] the controller believes the truth.
+        let c = Config::from_toml_str("[plant]\nt_mr = 1.2\n").unwrap();
+        assert_eq!(c.controller_model().unwrap(), c.model().unwrap());
+        // And the section round-trips.
+        let c = Config::from_toml_str("[model]\nkbal = 0.001\n").unwrap();
+        assert_eq!(Config::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    /// `configs/default.toml` says it is the built-in defaults: it must stay exactly that.
+    #[test]
+    fn the_shipped_default_file_is_the_built_in_default() {
+        let text = include_str!("../../../configs/default.toml");
+        let shipped = Config::from_toml_str(text).unwrap().to_toml_string();
+        let built_in = Config::default().to_toml_string();
+        let diff = shipped.lines().zip(built_in.lines()).find(|(a, b)| a != b);
+        assert!(
+            shipped == built_in,
+            "configs/default.toml differs from the built-in defaults (first difference: {diff:?}); \
+             regenerate it with `trms config`"
+        );
     }
 
     #[test]
