@@ -33,9 +33,8 @@ fn main() {
 fn run() -> i32 {
     let a: Args = parse_args();
     let cfg = load(&a.config);
-    let model = cfg.core.model().or_exit(exit::CONFIG);
-    let mut obs =
-        Observer::new(model, cfg.core.observer, cfg.core.loop_.dt()).or_exit(exit::CONFIG);
+    // The observer's model is the controller's (`[model]`), not necessarily the plant's.
+    let mut obs = trms_core::sim::build_observer(&cfg.core).or_exit(exit::CONFIG);
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).or_exit(exit::IPC);
     // Commands before measurements: the plant starts once it sees the measurement
     // subscriber, and the observer must then already receive delta1 of every command.
