@@ -182,6 +182,10 @@ impl Planner {
 
     /// Starts the plan at tick `k` from the rig's estimated state, duty `duty` applied now.
     pub fn reset(&mut self, k: u64, state: &RateState, duty: Axes<f64>, segment: (u64, Segment)) {
+        // Everything a fresh planner would have: a restarted controller (after a gap) must
+        // plan exactly as a new process does, or a replay of the run could not follow it.
+        self.load = Axes::splat(0.0);
+        *self.solve = Solve::new(self.block_ticks as f64 * self.dt);
         self.x = self.model.momentum_state(state).to_array();
         self.next_k = k;
         self.u_next = self.limits_clamp(duty);
