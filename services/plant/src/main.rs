@@ -1,21 +1,22 @@
 //! trms-plant: the clock master and the hardware boundary.
 //!
 //! Each tick it applies command k-1 through the safety gate, drives and reads the rig, and
-//! publishes Measurement k (see [`ticks`]). The simulated rig is the backend here; a hardware
-//! backend implements [`rig::Rig`].
+//! publishes Measurement k (see [`ticks`]). The rig is the simulator or a DAQ board over
+//! comedi, as `[rig]` says (see [`trms_plant::rig`]).
 //!
 //! Restarted after a crash (SIGKILL, a fault), it resumes the run from its checkpoint
 //! (see [`checkpoint`]) instead of starting the scenario again.
 //!
 //! Exit codes: 0 run complete or stopped by SIGINT/SIGTERM (rotors commanded to zero first),
-//! 2 bad configuration, 3 transport failure.
+//! 2 bad configuration (also: no comedilib, no board, a channel map that does not fit the
+//! board), 3 transport failure.
 
 mod checkpoint;
-mod rig;
+#[cfg(test)]
+mod loop_tests;
 mod ticks;
 
 use checkpoint::{Checkpoint, Counters, Resumed};
-use rig::SimRig;
 use std::path::PathBuf;
 use std::time::Duration;
 use ticks::{Life, PlantLoop, Schedule, Stats};
@@ -27,6 +28,7 @@ use trms_core::gate::{Gate, GateConfig};
 use trms_core::plant::{Plant, Sensor};
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::Axes;
+use trms_plant::rig::{self, PlantRig, SimRig};
 use trms_runtime::clock::now_ns;
 use trms_runtime::health::HealthReporter;
 use trms_runtime::heartbeat::Heartbeat;
@@ -108,6 +110,8 @@ fn run() -> i32 {
     let model = cfg.core.model().unwrap_or_else(|e| fail(exit::CONFIG, e));
     let sc = Scenario::new(a.scenario, &model);
     let dt = cfg.core.loop_.dt();
+    // The hardware first: without it there is nothing to run (the rotors are set to zero).
+    let hardware = rig::open(&cfg.rig, dt).unwrap_or_else(|e| fail(exit::CONFIG, e));
     let period_ns = (dt * 1e9).round() as u64;
     let last = (a.duration.unwrap_or(sc.duration_s) / dt).round() as u64;
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant))
@@ -164,7 +168,8 @@ fn run() -> i32 {
             Some(_) => Gate::resumed(gate_cfg, start.base.gate),
             None => Gate::new(gate_cfg),
         },
-        rig: SimRig::new(plant, Sensor::new(cfg.core.sensor), s.io_faults.clone(), dt),
+        rig: hardware
+            .into_rig(|| SimRig::new(plant, Sensor::new(cfg.core.sensor), s.io_faults.clone(), dt)),
         tx,
         rx,
         tick_wait: Waiter::new(s.wait, s.spin_us, Position::TickStart),
@@ -210,7 +215,7 @@ fn run() -> i32 {
 
 fn report(
     cfg: &StackConfig,
-    lp: &PlantLoop<SimRig>,
+    lp: &PlantLoop<PlantRig>,
     base_ticks: u64,
     loop_s: f64,
     rt: trms_runtime::rt::RtReport,

@@ -4,6 +4,7 @@
 //!   [`Sample`](samples::Sample) trait every transport and the log see them through;
 //! - [`topic`]: the topics of a stack and the services that make it up;
 //! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`);
+//! - [`rig`]: its `[rig]` section, the plant's hardware (simulator or a comedi DAQ board);
 //! - [`summary`]: one typed summary per service, as written into the run directory;
 //! - [`run`]: the typed summary of a whole run (`trms run`);
 //! - [`binlog`]: the binary sample log (`samples.bin`).
@@ -11,6 +12,7 @@
 //! Data flows one way: `trms-core` <- contract <- runtime <- services and benchmarks.
 
 pub mod binlog;
+pub mod rig;
 pub mod run;
 pub mod samples;
 pub mod stack;

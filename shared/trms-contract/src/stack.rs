@@ -4,6 +4,7 @@
 //! transport and its QoS without discovering anything at run time. Validated before anything
 //! starts.
 
+use crate::rig::{RigConfigError, RigSection};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -278,6 +279,8 @@ impl IoFaults {
 pub struct StackConfig {
     pub stack: StackSection,
     pub core: Config,
+    /// The plant's hardware (`[rig]`, see [`crate::rig`]).
+    pub rig: RigSection,
 }
 
 #[derive(Debug, Error)]
@@ -288,6 +291,8 @@ pub enum StackConfigError {
     Core(#[from] ConfigError),
     #[error("stack.{key}: {reason}")]
     Invalid { key: &'static str, reason: String },
+    #[error(transparent)]
+    Rig(#[from] RigConfigError),
 }
 
 fn invalid(key: &'static str, reason: impl Into<String>) -> StackConfigError {
@@ -335,10 +340,14 @@ impl StackConfig {
                 .map_err(|e| StackConfigError::Parse(format!("[stack]: {}", e.message())))?,
             None => StackSection::default(),
         };
+        let rig = match table.remove("rig") {
+            Some(v) => RigSection::from_value(v)?,
+            None => RigSection::default(),
+        };
         let core = Config::from_toml_str(
             &toml::to_string(&table).map_err(|e| StackConfigError::Parse(e.to_string()))?,
         )?;
-        let c = StackConfig { stack, core };
+        let c = StackConfig { stack, core, rig };
         c.validate()?;
         Ok(c)
     }
@@ -349,6 +358,10 @@ impl StackConfig {
         t.insert(
             "stack".into(),
             toml::Value::try_from(&self.stack).expect("stack serialises"),
+        );
+        t.insert(
+            "rig".into(),
+            toml::Value::try_from(&self.rig).expect("rig serialises"),
         );
         toml::to_string(&t).expect("serialises")
     }
@@ -444,6 +457,7 @@ impl StackConfig {
                 ));
             }
         }
+        self.rig.validate(s.mode)?;
         // A named iceoryx2 file must exist and parse now, not when the first service starts.
         self.iceoryx()?;
         Ok(())
@@ -481,6 +495,7 @@ mod tests {
         let d = StackConfig::default();
         let back = StackConfig::from_toml_str(&d.to_toml_string()).unwrap();
         assert_eq!(back.stack, d.stack);
+        assert_eq!(back.rig, d.rig);
     }
 
     #[test]

@@ -1,53 +1,14 @@
-//! The plant's hardware boundary. The loop talks to a [`Rig`]: read the sensors, write the
-//! rotor duties, let a tick pass. [`SimRig`] is the built-in simulator (the core's RK4 plant
-//! and encoder model); a driver for a real TRMS (a DAQ card, a USB adapter) implements the
-//! same three calls. A failed read or write is an error the loop answers with its safe state
-//! in the same tick, never with a stale value.
+//! The simulated rig: the core's RK4 plant and encoder model behind the same boundary as
+//! hardware.
 //!
 //! For fault-injection tests and rig rehearsals, [`IoFaults`] makes the simulator's reads or
 //! writes fail over configured windows of run time (`[stack.io_faults]`).
 
-use thiserror::Error;
+use super::{Rig, RigError};
 use trms_contract::stack::IoFaults;
-use trms_core::gate::SafeCause;
 use trms_core::model::RateState;
 use trms_core::plant::{Measurement, Plant, Sensor};
 use trms_core::Axes;
-
-#[derive(Debug, Error, Clone, Copy, PartialEq, Eq)]
-pub enum RigError {
-    #[error("sensor read failed")]
-    Read,
-    #[error("actuator write failed")]
-    Write,
-}
-
-impl RigError {
-    /// The safe-state cause it stands for.
-    pub fn cause(self) -> SafeCause {
-        match self {
-            RigError::Read => SafeCause::SensorRead,
-            RigError::Write => SafeCause::ActuatorWrite,
-        }
-    }
-}
-
-pub trait Rig {
-    /// Samples the sensors at the start of tick `k` (`applied` is the duty in force, which
-    /// the measurement reports), with the true state when the rig knows it (a simulator).
-    fn read(
-        &mut self,
-        k: u64,
-        applied: Axes<f64>,
-    ) -> Result<(Measurement, Option<RateState>), RigError>;
-    /// Drives the rotors with `duty` from now to the next tick.
-    fn write(&mut self, k: u64, duty: Axes<f64>) -> Result<(), RigError>;
-    /// One tick of `dt` seconds passes (a simulator integrates; hardware does nothing).
-    fn pass(&mut self, dt: f64);
-    /// The true state, where the rig knows it (a simulator; what a restarted plant resumes
-    /// from). Hardware keeps its own state: the beam does not forget where it is.
-    fn truth(&self) -> Option<RateState>;
-}
 
 /// The simulated rig: the core's plant model behind the same boundary as hardware.
 pub struct SimRig {
