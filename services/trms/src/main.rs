@@ -39,14 +39,16 @@ enum Command {
     Tables(cmd::tables::TablesArgs),
     /// Tune a controller's gains on the configured model (coordinate search).
     Tune(cmd::tune::TuneArgs),
+    /// Calibrate a DAQ board wired to the rig (comedi): check the channel map, zero the angles.
+    Rig(cmd::rig::RigArgs),
     /// Print the default configuration as TOML (a starting point for your own).
     Config(ConfigArgs),
 }
 
 #[derive(clap::Args)]
 struct ConfigArgs {
-    /// The whole stack configuration (the run configuration plus `[stack]`), as the services
-    /// read it.
+    /// The whole stack configuration (the run configuration plus `[stack]` and `[rig]`), as
+    /// the services read it.
     #[arg(long, conflicts_with = "iceoryx2")]
     stack: bool,
     /// iceoryx2's own configuration file (for `[stack] iceoryx_config`), with this root path.
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
         Command::Inject(a) => cmd::inject::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
+        Command::Rig(a) => cmd::rig::run(a),
         Command::Config(a) => print_config(&a),
     };
     match result {

@@ -158,6 +158,11 @@ impl Stack {
                     }
                     continue;
                 }
+                // Exit 2 is a refused configuration (a bad file, no comedilib, no board):
+                // restarting cannot help, as systemd's RestartPreventExitStatus=2 knows.
+                if st.code() == Some(trms_runtime::service::exit::CONFIG) {
+                    bail!("{id} refused its configuration ({st}; its error is above); all services stopped");
+                }
                 let now = self.started.elapsed().as_nanos() as u64;
                 match sup.died(id, now) {
                     Verdict::GiveUp { restarts_in_window } => bail!(

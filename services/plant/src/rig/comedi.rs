@@ -251,15 +251,22 @@ impl<D: Daq> ComediRig<D> {
         Ok(me)
     }
 
+    /// Sets both rotors to a zero duty: what each write gave (tail, main; both are tried).
+    pub fn zero_each(&mut self) -> [Result<(), DaqError>; 2] {
+        let [t, m] = self.drives;
+        [
+            self.daq.write(t.at, t.code(0.0)),
+            self.daq.write(m.at, m.code(0.0)),
+        ]
+    }
+
     /// Sets both rotors to a zero duty; the first failure (both are tried).
     pub fn zero(&mut self) -> Result<(), (&'static str, DaqError)> {
-        let mut first = Ok(());
-        for o in &self.drives {
-            if let Err(e) = self.daq.write(o.at, o.code(0.0)) {
-                first = first.and(Err((o.key, e)));
-            }
+        let r = self.zero_each();
+        for (o, r) in self.drives.iter().zip(r) {
+            r.map_err(|e| (o.key, e))?;
         }
-        first
+        Ok(())
     }
 
     /// The input `id` as mapped (None: not in the map).

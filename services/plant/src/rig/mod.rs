@@ -88,6 +88,10 @@ pub enum OpenError {
 }
 
 /// The rig the plant runs: one of the backends, without dynamic dispatch in the loop.
+#[allow(
+    clippy::large_enum_variant,
+    reason = "one per process, built once and kept in place in the loop: no box to chase per tick"
+)]
 pub enum PlantRig {
     Sim(SimRig),
     Comedi(ComediRig<LibComedi>),
@@ -126,6 +130,7 @@ impl Rig for PlantRig {
 
 /// The hardware, opened first thing: a missing library or board, or a map that does not fit
 /// it, ends the plant before it opens its ports.
+#[allow(clippy::large_enum_variant, reason = "moved once, into the loop's rig")]
 pub enum Opened {
     Sim,
     Comedi(ComediRig<LibComedi>),

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod inject;
 pub mod log;
+pub mod rig;
 pub mod run;
 pub mod sim;
 pub mod tables;
