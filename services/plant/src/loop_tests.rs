@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use trms_contract::rig::RigSection;
-use trms_contract::samples::{CommandV1, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
 use trms_contract::stack::{Mode, StackConfig, Transport, Wait};
 use trms_contract::summary::{Episode, SendStats};
 use trms_contract::topic::ServiceId;
@@ -42,8 +42,8 @@ struct Controller {
     duty: [f64; 2],
 }
 
-impl Subscribe<CommandV1> for Controller {
-    fn try_receive(&mut self) -> Result<Option<Msg<CommandV1>>, TransportError> {
+impl Subscribe<CommandV2> for Controller {
+    fn try_receive(&mut self) -> Result<Option<Msg<CommandV2>>, TransportError> {
         let m = self.seen.lock().unwrap();
         let Some(last) = m.get(self.answered) else {
             return Ok(None);
@@ -52,19 +52,20 @@ impl Subscribe<CommandV1> for Controller {
         if last.stamp.seq == trms_contract::END_OF_RUN {
             return Ok(None);
         }
-        Ok(Some(Msg::Whole(CommandV1 {
+        Ok(Some(Msg::Whole(CommandV2 {
             stamp: Stamp {
                 seq: last.stamp.seq,
                 ..Default::default()
             },
             duty: self.duty,
+            flags: trms_contract::samples::FLAG_CONTROLLER,
             ..Default::default()
         })))
     }
     fn receive_blocking(
         &mut self,
         timeout: Duration,
-    ) -> Result<Option<Msg<CommandV1>>, TransportError> {
+    ) -> Result<Option<Msg<CommandV2>>, TransportError> {
         let m = self.try_receive()?;
         if m.is_none() {
             std::thread::sleep(timeout.min(Duration::from_micros(50)));
@@ -115,7 +116,7 @@ fn run_loop(
             last,
             lockstep_timeout_ns: 2_000_000,
         },
-        stats: Stats::new(&s.deadlines_us),
+        stats: Stats::new(&s.deadlines_us, Vec::new()),
         dt: 1e-3,
     };
     let stop = AtomicBool::new(false);

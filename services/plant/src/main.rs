@@ -20,7 +20,7 @@ use checkpoint::{Checkpoint, Counters, Resumed};
 use std::path::PathBuf;
 use std::time::Duration;
 use ticks::{Life, PlantLoop, Schedule, Stats};
-use trms_contract::samples::{CommandV1, MeasurementV1};
+use trms_contract::samples::{CommandV2, MeasurementV1};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::PlantSummary;
 use trms_contract::topic::ServiceId;
@@ -129,7 +129,7 @@ fn run() -> i32 {
     hb.ready("ports up, waiting for the loop to be wired");
     let wait = Duration::from_millis(cfg.stack.wait_for_peers_ms);
     let wired =
-        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV1>();
+        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV2>();
     if !ports.await_peers(wait, wired, || hb.alive()) && !wait.is_zero() {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }
@@ -143,6 +143,10 @@ fn run() -> i32 {
             start.t0_ns,
             period_ns,
             start.resumes.clone(),
+            start
+                .from
+                .as_ref()
+                .map_or(Vec::new(), |c| c.episodes.clone()),
         )
     });
     let rt = trms_runtime::rt::setup(cfg.stack.rt_priority, cfg.stack.cpu);
@@ -182,7 +186,13 @@ fn run() -> i32 {
             last,
             lockstep_timeout_ns: s.lockstep_timeout_ms * 1_000_000,
         },
-        stats: Stats::new(&s.deadlines_us),
+        stats: Stats::new(
+            &s.deadlines_us,
+            start
+                .from
+                .as_ref()
+                .map_or(Vec::new(), |c| c.episodes.clone()),
+        ),
         dt,
     };
     let loop_start = now_ns();
