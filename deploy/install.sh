@@ -35,8 +35,8 @@ done
 case "$prefix" in /*) ;; *) prefix="$(pwd)/$prefix" ;; esac
 prefix=${prefix%/}
 root=${prefix:-/}
-bins="trms trms-plant trms-observer trms-controller trms-logger"
-units="trms.target trms-plant.service trms-observer.service trms-controller.service trms-logger.service"
+bins="trms trms-plant trms-observer trms-controller trms-logger trms-bridge"
+units="trms.target trms-plant.service trms-observer.service trms-controller.service trms-logger.service trms-bridge.service"
 
 say() { printf '%s\n' "$*"; }
 run() {

@@ -30,12 +30,12 @@ if [ "$root" = / ] && [ "$dry" = 0 ] && [ "$(id -u)" != 0 ]; then
   echo "uninstall.sh: removing from / needs root (sudo), or use --prefix DIR / --dry-run" >&2
   exit 1
 fi
-units="trms.target trms-plant.service trms-observer.service trms-controller.service trms-logger.service"
+units="trms.target trms-plant.service trms-observer.service trms-controller.service trms-logger.service trms-bridge.service"
 if [ "$root" = / ] && [ -d /run/systemd/system ]; then
   run systemctl disable --now $units 2>/dev/null || true
 fi
 for u in $units; do rm_file "$prefix/etc/systemd/system/$u"; done
-for b in trms trms-plant trms-observer trms-controller trms-logger; do rm_file "$prefix/usr/local/bin/$b"; done
+for b in trms trms-plant trms-observer trms-controller trms-logger trms-bridge; do rm_file "$prefix/usr/local/bin/$b"; done
 rm_file "$prefix/usr/lib/tmpfiles.d/trms.conf"
 rm_file "$prefix/usr/lib/sysusers.d/trms.conf"
 rm_file "$prefix/usr/local/share/doc/trms/deploy/README.md"

@@ -34,12 +34,13 @@ fn ensure_systemd_tools() {
     assert!(ok, "cannot install systemd-analyze: {out}");
 }
 
-const UNITS: [&str; 5] = [
+const UNITS: [&str; 6] = [
     "trms.target",
     "trms-plant.service",
     "trms-observer.service",
     "trms-controller.service",
     "trms-logger.service",
+    "trms-bridge.service",
 ];
 const SERVICES: [&str; 4] = ["plant", "observer", "controller", "logger"];
 
@@ -67,6 +68,7 @@ fn install_builds_the_documented_tree_idempotently() {
         "usr/local/bin/trms-observer",
         "usr/local/bin/trms-controller",
         "usr/local/bin/trms-logger",
+        "usr/local/bin/trms-bridge",
         "etc/trms/stack.toml",
         "etc/trms/iceoryx2.toml",
         "etc/trms/trms.env",
@@ -269,6 +271,31 @@ fn units_apply_the_stacks_supervision_policy_and_share_one_sandbox() {
     for svc in SERVICES {
         assert!(value(&target, "Wants").contains(&format!("trms-{svc}.service")));
     }
+}
+
+#[test]
+fn the_bridge_is_wanted_by_the_stack_never_required_and_may_use_the_network() {
+    let b = unit("trms-bridge.service");
+    let target = unit("trms.target");
+    assert_eq!(value(&b, "WantedBy"), "trms.target");
+    assert_eq!(value(&b, "PartOf"), "trms.target");
+    assert!(
+        !target.contains("trms-bridge"),
+        "trms.target must not pull the bridge in: it is enabled on its own"
+    );
+    for u in ["plant", "observer", "controller", "logger"] {
+        let t = unit(&format!("trms-{u}.service"));
+        assert!(
+            !t.contains("trms-bridge"),
+            "trms-{u} must not depend on the bridge"
+        );
+    }
+    assert!(
+        !b.contains("PrivateNetwork=yes")
+            && value(&b, "RestrictAddressFamilies").contains("AF_INET")
+    );
+    assert_eq!(value(&b, "Restart"), "on-failure");
+    assert_eq!(value(&b, "RestartPreventExitStatus"), "2");
 }
 
 #[test]

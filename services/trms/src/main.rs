@@ -29,6 +29,8 @@ enum Command {
     Sim(cmd::sim::SimArgs),
     /// Run the loop as four processes (plant, observer, controller, logger) over iceoryx2.
     Run(cmd::run::RunArgs),
+    /// Watch a running stack live (terminal UI, or --once/--json), locally or over zenoh.
+    Monitor(cmd::monitor::MonitorArgs),
     /// Break a running stack on purpose: kill, stop, rogue commands, CPU hog.
     Inject(cmd::inject::InjectArgs),
     /// Latency benchmarks: the loop over iceoryx2, Unix sockets or UDP, each waiting strategy.
@@ -82,6 +84,7 @@ fn main() -> ExitCode {
         Command::Log(a) => cmd::log::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Inject(a) => cmd::inject::run(a),
+        Command::Monitor(a) => cmd::monitor::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
         Command::Config(a) => print_config(&a),

@@ -1,5 +1,5 @@
-//! A running stack as `trms run` (and the soak) own it: the four service processes started in
-//! order, supervised by the restart policy of `[stack.supervision]` until the plant ends the
+//! A running stack as `trms run` (and the soak) own it: the four service processes (and the
+//! zenoh bridge when `[bridge] enabled`) started in order, supervised by the restart policy of `[stack.supervision]` until the plant ends the
 //! run, then stopped; and on every path out (an error, a panic, a failing test) killed and
 //! their shared memory removed.
 
@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
-use trms_contract::run::{Pids, RestartEvent, PIDS_FILE};
+use trms_contract::run::{Pids, RestartEvent, PIDS_FILE, RESTARTS_FILE};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::topic::ServiceId;
 use trms_runtime::supervision::{Supervisor, Verdict};
@@ -76,6 +76,10 @@ impl Stack {
         let mut order = vec![ServiceId::Controller, ServiceId::Observer, ServiceId::Plant];
         if cfg.stack.logger {
             order.insert(0, ServiceId::Logger);
+        }
+        // The bridge is a tool to the loop (the plant never waits for it): any place will do.
+        if cfg.bridge.enabled {
+            order.insert(0, ServiceId::Bridge);
         }
         let mut st = Stack {
             cfg: cfg.clone(),
@@ -168,6 +172,12 @@ impl Stack {
                         std::thread::sleep(after);
                         self.start(i)?;
                         self.write_pids()?;
+                        // How a monitor attached later knows the restarts before it.
+                        trms_contract::summary::write_json(
+                            &self.dir,
+                            RESTARTS_FILE,
+                            sup.restarts(),
+                        )?;
                         let ev = RestartEvent {
                             service: id,
                             exit: st.to_string(),

@@ -3,7 +3,9 @@
 //! - [`samples`]: the fixed-size `#[repr(C)]` samples, versioned in their type names, and the
 //!   [`Sample`](samples::Sample) trait every transport and the log see them through;
 //! - [`topic`]: the topics of a stack and the services that make it up;
-//! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`);
+//! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`
+//!   and `[bridge]`, see [`bridge`], which also holds the bridge's key space);
+//! - [`monitor`]: the monitor's snapshot of a running stack (local, bridged, remote);
 //! - [`summary`]: one typed summary per service, as written into the run directory;
 //! - [`run`]: the typed summary of a whole run (`trms run`);
 //! - [`binlog`]: the binary sample log (`samples.bin`).
@@ -11,6 +13,8 @@
 //! Data flows one way: `trms-core` <- contract <- runtime <- services and benchmarks.
 
 pub mod binlog;
+pub mod bridge;
+pub mod monitor;
 pub mod run;
 pub mod samples;
 pub mod stack;

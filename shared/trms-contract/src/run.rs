@@ -141,6 +141,10 @@ pub struct EpisodeReport {
 /// and the monitor find a stack).
 pub type Pids = BTreeMap<ServiceId, u32>;
 pub const PIDS_FILE: &str = "pids.json";
+/// `restarts.json` in a run directory: the supervisor's restarts per service so far
+/// (rewritten after each restart; how the monitor knows restarts from before it attached).
+pub type Restarts = BTreeMap<ServiceId, u32>;
+pub const RESTARTS_FILE: &str = "restarts.json";
 /// The run's own copy of its configuration, in the run directory.
 pub const STACK_FILE: &str = "stack.toml";
 

@@ -278,6 +278,8 @@ impl IoFaults {
 pub struct StackConfig {
     pub stack: StackSection,
     pub core: Config,
+    /// `[bridge]`: the optional zenoh bridge.
+    pub bridge: crate::bridge::BridgeSection,
 }
 
 #[derive(Debug, Error)]
@@ -288,6 +290,8 @@ pub enum StackConfigError {
     Core(#[from] ConfigError),
     #[error("stack.{key}: {reason}")]
     Invalid { key: &'static str, reason: String },
+    #[error(transparent)]
+    Bridge(#[from] crate::bridge::BridgeError),
 }
 
 fn invalid(key: &'static str, reason: impl Into<String>) -> StackConfigError {
@@ -335,10 +339,19 @@ impl StackConfig {
                 .map_err(|e| StackConfigError::Parse(format!("[stack]: {}", e.message())))?,
             None => StackSection::default(),
         };
+        let bridge = match table.remove("bridge") {
+            Some(v) => crate::bridge::BridgeSection::deserialize(v)
+                .map_err(|e| StackConfigError::Parse(format!("[bridge]: {}", e.message())))?,
+            None => Default::default(),
+        };
         let core = Config::from_toml_str(
             &toml::to_string(&table).map_err(|e| StackConfigError::Parse(e.to_string()))?,
         )?;
-        let c = StackConfig { stack, core };
+        let c = StackConfig {
+            stack,
+            core,
+            bridge,
+        };
         c.validate()?;
         Ok(c)
     }
@@ -349,6 +362,10 @@ impl StackConfig {
         t.insert(
             "stack".into(),
             toml::Value::try_from(&self.stack).expect("stack serialises"),
+        );
+        t.insert(
+            "bridge".into(),
+            toml::Value::try_from(&self.bridge).expect("bridge serialises"),
         );
         toml::to_string(&t).expect("serialises")
     }
@@ -444,6 +461,7 @@ impl StackConfig {
                 ));
             }
         }
+        self.bridge.validate(s.transport.is_socket())?;
         // A named iceoryx2 file must exist and parse now, not when the first service starts.
         self.iceoryx()?;
         Ok(())
@@ -481,6 +499,31 @@ mod tests {
         let d = StackConfig::default();
         let back = StackConfig::from_toml_str(&d.to_toml_string()).unwrap();
         assert_eq!(back.stack, d.stack);
+        assert_eq!(back.bridge, d.bridge);
+    }
+
+    #[test]
+    fn the_bridge_section_is_read_and_checked() {
+        let c = StackConfig::from_toml_str(
+            "[bridge]\nenabled = true\nlisten = [\"tcp/127.0.0.1:7447\"]\ndecimation = 10\n",
+        )
+        .unwrap();
+        assert!(c.bridge.enabled);
+        assert_eq!(c.bridge.decimation, 10);
+        let e = StackConfig::from_toml_str("[bridge]\nlisten = [\"tcp/127.0.0.1\"]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("bridge.listen: "), "{e}");
+        let e = StackConfig::from_toml_str("[bridge]\nspeed = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[bridge]") && e.contains("speed"), "{e}");
+        let e = StackConfig::from_toml_str(
+            "[stack]\ntransport = \"uds\"\n[bridge]\nenabled = true\nlisten = [\"tcp/127.0.0.1:1\"]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("bridge.enabled: "), "{e}");
     }
 
     #[test]

@@ -211,6 +211,26 @@ impl ServiceSummary for LoggerSummary {
     const SERVICE: ServiceId = ServiceId::Logger;
 }
 
+/// What the zenoh bridge did (`bridge.json`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct BridgeSummary {
+    /// Samples drained from the stack, per loop topic, and health reports.
+    pub measurement: Seqs,
+    pub estimate: Seqs,
+    pub command: Seqs,
+    pub health_reports: u64,
+    /// Messages handed to zenoh, and those it refused (no session yet, a closed session).
+    pub published: u64,
+    pub failed: u64,
+    /// zenoh sessions opened (more than one: it reconnected after losing its session).
+    pub sessions: u64,
+    pub episodes: u64,
+}
+
+impl ServiceSummary for BridgeSummary {
+    const SERVICE: ServiceId = ServiceId::Bridge;
+}
+
 #[derive(Debug, Error)]
 pub enum SummaryError {
     #[error("{}: {source}", path.display())]

@@ -74,11 +74,22 @@ pub enum ServiceId {
     Observer,
     Controller,
     Logger,
+    /// The zenoh bridge (optional, `[bridge] enabled`): outside the loop's graph, it attaches
+    /// over iceoryx2 like a tool and reports its health like a service.
+    Bridge,
 }
 
 impl ServiceId {
     /// In start-up order of `trms run` reversed: the plant starts the clock, so it starts last.
-    pub const ALL: [ServiceId; 4] = [
+    pub const ALL: [ServiceId; 5] = [
+        ServiceId::Plant,
+        ServiceId::Observer,
+        ServiceId::Controller,
+        ServiceId::Logger,
+        ServiceId::Bridge,
+    ];
+    /// The services of the loop and its log: every stack has these (the bridge is optional).
+    pub const CORE: [ServiceId; 4] = [
         ServiceId::Plant,
         ServiceId::Observer,
         ServiceId::Controller,
@@ -91,6 +102,7 @@ impl ServiceId {
             ServiceId::Observer => "observer",
             ServiceId::Controller => "controller",
             ServiceId::Logger => "logger",
+            ServiceId::Bridge => "bridge",
         }
     }
 
@@ -101,6 +113,7 @@ impl ServiceId {
             ServiceId::Observer => "trms-observer",
             ServiceId::Controller => "trms-controller",
             ServiceId::Logger => "trms-logger",
+            ServiceId::Bridge => "trms-bridge",
         }
     }
 
@@ -111,6 +124,7 @@ impl ServiceId {
             ServiceId::Observer => 2,
             ServiceId::Controller => 3,
             ServiceId::Logger => 4,
+            ServiceId::Bridge => 5,
         }
     }
 
@@ -135,6 +149,14 @@ mod tests {
             assert_eq!(ServiceId::from_code(s.code()), Some(s));
         }
         assert_eq!(ServiceId::from_code(0), None);
+    }
+
+    #[test]
+    fn the_bridge_is_no_loop_receiver() {
+        for t in Topic::ALL {
+            assert!(!t.loop_receivers().contains(&ServiceId::Bridge), "{t:?}");
+            assert_ne!(t.publisher(), Some(ServiceId::Bridge), "{t:?}");
+        }
     }
 
     #[test]

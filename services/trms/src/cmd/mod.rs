@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod inject;
 pub mod log;
+pub mod monitor;
 pub mod run;
 pub mod sim;
 pub mod tables;

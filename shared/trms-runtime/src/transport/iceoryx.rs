@@ -55,6 +55,22 @@ impl Qos {
 
 pub struct Ice {
     node: Node<S>,
+    /// A process outside the configured graph: its ports carry [`TOOL_PORT`] as their name.
+    tool: bool,
+}
+
+/// The port name of every publisher and subscriber of a tool (a monitor, the bridge, a rogue
+/// publisher): the plant's start-up wiring counts only the others, so a tool that attaches
+/// early never stands in for a loop receiver or for the controller.
+pub const TOOL_PORT: &str = "tool";
+
+fn port_name(tool: bool) -> PortName {
+    if tool {
+        // A short constant name: always valid.
+        PortName::new(TOOL_PORT).unwrap_or_else(|_| PortName::new_empty())
+    } else {
+        PortName::new_empty()
+    }
 }
 
 /// A topic's publish-subscribe service and its paired event service.
@@ -65,12 +81,13 @@ struct Services<T: Sample> {
 }
 
 impl Ice {
-    pub fn new(cfg: &StackConfig, name: &str) -> Result<Self, TransportError> {
+    pub fn new(cfg: &StackConfig, name: &str, tool: bool) -> Result<Self, TransportError> {
         let ice = cfg
             .iceoryx()
             .map_err(|x| TransportError::Setup(x.to_string()))?;
         Ok(Self {
             node: node(&ice, name)?,
+            tool,
         })
     }
 
@@ -92,7 +109,9 @@ impl Ice {
             // as a restarted logger; the loop's topics keep none (a late sample is stale).
             .history_size(if topic == Topic::Health { 8 } else { 0 })
             .enable_safe_overflow(true)
-            .max_publishers(4)
+            // Health: every service (the bridge too) and a tool; the loop's topics: their
+            // publisher, a restarted one overlapping it, and tools.
+            .max_publishers(8)
             .max_subscribers(q.max_subscribers)
             .max_nodes(q.max_subscribers + 8)
             .open_or_create()
@@ -117,6 +136,7 @@ impl Ice {
         let pad = padding(cfg.stack.payload_bytes, std::mem::size_of::<T>());
         let p = ps
             .publisher_builder()
+            .name(&port_name(self.tool))
             .initial_max_slice_len(pad)
             .create()
             .map_err(|x| e("publisher", &name, x))?;
@@ -142,6 +162,7 @@ impl Ice {
         let q = Qos::of::<T>(cfg);
         let s = ps
             .subscriber_builder()
+            .name(&port_name(self.tool))
             .buffer_size(buffer.clamp(1, q.subscriber_max_buffer))
             .create()
             .map_err(|x| e("subscriber", &name, x))?;
@@ -161,16 +182,29 @@ impl Ice {
         }))
     }
 
-    /// Subscribers of `T`'s topic now (0 when the service cannot be opened).
+    /// Subscribers of `T`'s topic now, tools not counted (0 when the service cannot be
+    /// opened).
     pub fn subscribers<T: Sample>(&self, cfg: &StackConfig) -> usize {
-        self.services::<T>(cfg)
-            .map_or(0, |s| s.ps.dynamic_config().number_of_subscribers())
+        let mut n = 0;
+        if let Ok(s) = self.services::<T>(cfg) {
+            s.ps.dynamic_config().list_subscribers(|d| {
+                n += usize::from(d.subscriber_name.as_str() != TOOL_PORT);
+                CallbackProgression::Continue
+            });
+        }
+        n
     }
 
-    /// Publishers of `T`'s topic now.
+    /// Publishers of `T`'s topic now, tools not counted.
     pub fn publishers<T: Sample>(&self, cfg: &StackConfig) -> usize {
-        self.services::<T>(cfg)
-            .map_or(0, |s| s.ps.dynamic_config().number_of_publishers())
+        let mut n = 0;
+        if let Ok(s) = self.services::<T>(cfg) {
+            s.ps.dynamic_config().list_publishers(|d| {
+                n += usize::from(d.publisher_name.as_str() != TOOL_PORT);
+                CallbackProgression::Continue
+            });
+        }
+        n
     }
 }
 

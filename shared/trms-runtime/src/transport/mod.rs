@@ -12,7 +12,7 @@
 mod iceoryx;
 mod socket;
 
-pub use iceoryx::{cleanup_dead_nodes, remove_leftovers};
+pub use iceoryx::{cleanup_dead_nodes, remove_leftovers, TOOL_PORT};
 
 use crate::clock::now_ns;
 use std::path::PathBuf;
@@ -153,7 +153,11 @@ enum Inner {
 impl Ports {
     pub fn open(cfg: &StackConfig, me: Endpoint) -> Result<Self, TransportError> {
         let inner = match cfg.stack.transport {
-            Transport::Iceoryx2 => Inner::Ice(iceoryx::Ice::new(cfg, &me.name())?),
+            Transport::Iceoryx2 => Inner::Ice(iceoryx::Ice::new(
+                cfg,
+                &me.name(),
+                matches!(me, Endpoint::Tool(_)),
+            )?),
             t => {
                 if matches!(me, Endpoint::Tool(_)) {
                     return Err(TransportError::Unsupported(

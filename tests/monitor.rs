@@ -1,0 +1,402 @@
+//! `trms monitor` and the zenoh bridge as a person uses them, against live realtime stacks:
+//!
+//! - `--once --json` of a running stack shows every service alive, the angles, the latency;
+//!   no stack there: one line, exit 1;
+//! - the terminal UI driven in tmux: charts, latency, health and safe-state views, pause,
+//!   help, quit, the terminal restored (screens captured and checked);
+//! - the bridge over loopback: a remote `trms monitor --zenoh --once --json` sees the same
+//!   stack; a killed bridge is restarted and found again;
+//! - killing the monitor and the bridge mid-run leaves the loop's figures unchanged;
+//! - a controller outage shows as a safe-state episode, as the plant counted it.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use trms_system_tests::{
+    bin, finish_run, inject, run_prefix, serial, shm_entries, start_run, trms, Scratch,
+};
+
+fn text(o: &std::process::Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// `trms ARGS` until it succeeds (a stack's services take a moment to come up), at most 10 s.
+fn until_ok(args: &[&str]) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let o = trms(args);
+        let (out, err) = text(&o);
+        if o.status.success() {
+            return serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "{args:?}: {err}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn monitor_once(run: &Path) -> serde_json::Value {
+    until_ok(&[
+        "monitor",
+        "--run",
+        run.to_str().unwrap(),
+        "--once",
+        "--json",
+    ])
+}
+
+/// A TCP port on 127.0.0.1 free right now (chosen per test run: runs never clash).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+/// A stack configuration with the bridge listening on 127.0.0.1:`port`.
+fn bridge_config(dir: &Scratch, port: u16) -> std::path::PathBuf {
+    let p = dir.path("bridge.toml");
+    std::fs::write(
+        &p,
+        format!("[bridge]\nenabled = true\nlisten = [\"tcp/127.0.0.1:{port}\"]\n"),
+    )
+    .unwrap();
+    p
+}
+
+fn assert_loop_untouched(s: &serde_json::Value, cycles: u64) {
+    assert_eq!(s["cycles"], cycles, "{s}");
+    assert_eq!(s["plant"]["missing_commands"], 0, "{s}");
+    assert_eq!(s["plant"]["safe_state_entries"], 0, "{s}");
+    assert_eq!(s["logger"]["missed"], 0, "{s}");
+    for svc in ["plant", "observer", "controller", "logger"] {
+        assert_eq!(s["faults"]["restarts"][svc], 0, "{svc}: {s}");
+    }
+}
+
+fn assert_clean(run: &Path, prefix: &str) {
+    let left = shm_entries(prefix);
+    assert!(
+        left.is_empty(),
+        "left in shared memory: {left:?} ({})",
+        run.display()
+    );
+}
+
+#[test]
+fn once_json_shows_a_live_stack_and_no_stack_is_one_line() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-once");
+    let run = dir.path("run");
+    let g = start_run(&run, "square", "6", None);
+    let s = monitor_once(&run);
+    assert!(s["tick"].as_u64().unwrap() > 0, "{s}");
+    for svc in ["plant", "observer", "controller", "logger"] {
+        assert_eq!(s["services"][svc]["alive"], true, "{svc}: {s}");
+        assert_eq!(s["services"][svc]["restarts"], 0, "{svc}: {s}");
+    }
+    for k in ["angles", "reference", "duty"] {
+        assert!(s[k]["h"].is_f64() && s[k]["v"].is_f64(), "{k}: {s}");
+    }
+    assert_eq!(s["safe_state"], false);
+    let e2e = &s["latency_us"]["e2e"];
+    assert!(e2e["count"].as_u64().unwrap() > 100, "{e2e}");
+    let (p50, p99, max) = (
+        e2e["p50"].as_f64().unwrap(),
+        e2e["p99"].as_f64().unwrap(),
+        e2e["max"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{e2e}");
+    assert!(s["deadline_misses"].is_u64());
+    // Plain text too.
+    let o = trms(&["monitor", "--run", run.to_str().unwrap(), "--once"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("angles") && out.contains("e2e"), "{out}");
+    let prefix = run_prefix(&run);
+    let summary = finish_run(g);
+    assert_eq!(summary["plant"]["missing_commands"], 0, "{summary}");
+    // The run has ended: no stack there any more; nor in a directory without one.
+    for d in [run.clone(), dir.path("nothing")] {
+        let o = trms(&["monitor", "--run", d.to_str().unwrap(), "--once", "--json"]);
+        let (out, err) = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{out}{err}");
+        assert!(
+            err.contains("no stack") && err.trim().lines().count() == 1,
+            "{err}"
+        );
+    }
+    let o = trms(&[
+        "monitor",
+        "--config",
+        dir.path("none.toml").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("no stack configured"), "{}", text(&o).1);
+    assert_clean(&run, &prefix);
+}
+
+/// A tmux server of its own, killed when the test ends.
+struct Tmux(String);
+
+impl Tmux {
+    fn new(tag: &str) -> Self {
+        if Command::new("tmux").arg("-V").output().is_err() {
+            let deps = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/test-deps.sh");
+            let o = Command::new(deps).output().expect("test-deps.sh");
+            assert!(o.status.success(), "cannot install tmux: {}", text(&o).1);
+        }
+        Tmux(format!("trms-{tag}-{}", std::process::id()))
+    }
+    fn cmd(&self, args: &[&str]) -> std::process::Output {
+        Command::new("tmux")
+            .arg("-L")
+            .arg(&self.0)
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("tmux")
+    }
+    fn screen(&self) -> String {
+        text(&self.cmd(&["capture-pane", "-p", "-t", "mon"])).0
+    }
+    fn keys(&self, k: &str) {
+        self.cmd(&["send-keys", "-t", "mon", k]);
+    }
+    /// Waits (at most 10 s) until the screen shows all of `want`; the screen.
+    fn wait_for(&self, want: &[&str]) -> String {
+        let t0 = Instant::now();
+        loop {
+            let s = self.screen();
+            if want.iter().all(|w| s.contains(w)) {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "screen lacks {want:?}:\n{s}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        self.cmd(&["kill-server"]);
+    }
+}
+
+#[test]
+fn the_terminal_ui_in_tmux_shows_every_view_and_restores_the_terminal() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-tui");
+    let run = dir.path("run");
+    let g = start_run(&run, "square", "20", None);
+    monitor_once(&run); // the stack is up
+    let tmux = Tmux::new("tui");
+    let shell = format!(
+        "{} monitor --run {}; echo MONITOR-EXIT=$?; sleep 60",
+        bin("trms").display(),
+        run.display()
+    );
+    let o = tmux.cmd(&[
+        "new-session",
+        "-d",
+        "-s",
+        "mon",
+        "-x",
+        "120",
+        "-y",
+        "40",
+        &shell,
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let charts = tmux.wait_for(&["yaw (rad)", "pitch (rad)", "duty applied", "running"]);
+    let shots = dir.path("screens.txt");
+    let mut record = format!("--- charts\n{charts}");
+    tmux.keys("Tab");
+    let lat = tmux.wait_for(&[
+        "since start",
+        "e2e",
+        "controller compute",
+        "deadline misses",
+    ]);
+    record += &format!("--- latency\n{lat}");
+    tmux.keys("Tab");
+    let health = tmux.wait_for(&["report age", "controller", "logger", "yes"]);
+    assert!(!health.contains(" NO "), "a service shown down:\n{health}");
+    record += &format!("--- health\n{health}");
+    tmux.keys("Tab");
+    let safe = tmux.wait_for(&["following the controller", "episodes, newest first"]);
+    record += &format!("--- safe state\n{safe}");
+    tmux.keys("p");
+    let paused = tmux.wait_for(&["PAUSED"]);
+    let tick = |s: &str| {
+        s.split("tick ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .map(str::to_string)
+    };
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(tick(&paused), tick(&tmux.screen()), "paused, yet it moved");
+    tmux.keys("p");
+    tmux.keys("?");
+    record += &format!("--- help\n{}", tmux.wait_for(&["this help", "quit"]));
+    tmux.keys("?");
+    tmux.keys("q");
+    let after = tmux.wait_for(&["MONITOR-EXIT=0"]);
+    assert!(
+        !after.contains("yaw (rad)"),
+        "the alternate screen was not left:\n{after}"
+    );
+    std::fs::write(&shots, record).unwrap();
+    if let Ok(keep) = std::env::var("TRMS_MONITOR_SCREENS") {
+        let _ = std::fs::copy(&shots, keep);
+    }
+    let prefix = run_prefix(&run);
+    drop(g); // SIGTERM: the run stops early, cleanly
+    assert_clean(&run, &prefix);
+}
+
+#[test]
+fn the_bridge_serves_a_remote_monitor_over_loopback_and_comes_back_after_a_kill() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-bridge");
+    let run = dir.path("run");
+    let port = free_port();
+    let cfg = bridge_config(&dir, port);
+    let g = start_run(&run, "square", "12", Some(&cfg));
+    monitor_once(&run);
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let remote = || until_ok(&["monitor", "--zenoh", &ep, "--once", "--json"]);
+    let r = remote();
+    assert!(r["tick"].as_u64().unwrap() > 0, "{r}");
+    assert_eq!(r["instance"], run_instance(&run));
+    for svc in ["plant", "observer", "controller", "logger", "bridge"] {
+        assert_eq!(r["services"][svc]["alive"], true, "{svc}: {r}");
+    }
+    assert!(r["latency_us"]["e2e"]["p99"].as_f64().unwrap() > 0.0, "{r}");
+    assert!(r["angles"]["h"].is_f64() && r["duty"]["v"].is_f64(), "{r}");
+    assert!(r["remote"]["age_ms"].as_f64().unwrap() >= 0.0, "{r}");
+    // Kill the bridge: the supervisor restarts it, the remote monitor finds it again.
+    inject(&run, &["kill", "bridge"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let t0 = Instant::now();
+    let again = loop {
+        let r = remote();
+        if r["services"]["bridge"]["restarts"].as_u64() >= Some(1) {
+            break r;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(8),
+            "no restarted bridge: {r}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    assert!(again["tick"].as_u64() > r["tick"].as_u64(), "{again}");
+    let prefix = run_prefix(&run);
+    let s = finish_run(g);
+    assert_loop_untouched(&s, 12_001);
+    assert_eq!(s["faults"]["restarts"]["bridge"], 1, "{s}");
+    let b: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("bridge.json")).unwrap()).unwrap();
+    assert!(b["published"].as_u64().unwrap() > 100, "{b}");
+    assert_clean(&run, &prefix);
+    // Nothing there any more: one line, exit 1.
+    let o = trms(&["monitor", "--zenoh", &ep, "--once", "--json"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("no snapshot"), "{}", text(&o).1);
+}
+
+fn run_instance(run: &Path) -> String {
+    std::fs::read_to_string(run.join("stack.toml"))
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix("instance = "))
+        .unwrap()
+        .trim_matches('"')
+        .to_string()
+}
+
+#[test]
+fn killing_the_monitor_and_the_bridge_mid_run_changes_nothing_in_the_loop() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-kill");
+    let run = dir.path("run");
+    let port = free_port();
+    let cfg = bridge_config(&dir, port);
+    let g = start_run(&run, "square", "10", Some(&cfg));
+    monitor_once(&run);
+    let spawn = |args: &[&str]| {
+        Command::new(bin("trms"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("trms monitor")
+    };
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let mut local = spawn(&["monitor", "--run", run.to_str().unwrap(), "--json"]);
+    let mut remote = spawn(&["monitor", "--zenoh", &ep, "--json"]);
+    std::thread::sleep(Duration::from_secs(2));
+    let _ = local.kill();
+    let _ = remote.kill();
+    let _ = (local.wait(), remote.wait());
+    inject(&run, &["stop", "bridge", "--for", "1500"]);
+    inject(&run, &["kill", "bridge"]);
+    let prefix = run_prefix(&run);
+    let s = finish_run(g);
+    assert_loop_untouched(&s, 10_001);
+    assert_clean(&run, &prefix);
+}
+
+#[test]
+fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-episode");
+    let run = dir.path("run");
+    let g = start_run(&run, "stabilize", "8", None);
+    monitor_once(&run);
+    let mut mon = Command::new(bin("trms"))
+        .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("trms monitor");
+    std::thread::sleep(Duration::from_millis(1500));
+    inject(&run, &["stop", "controller", "--for", "300"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let _ = nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(mon.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    );
+    let out = mon.wait_with_output().expect("monitor output");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert!(lines.len() > 10, "{} lines", lines.len());
+    assert!(
+        lines.iter().any(|l| l["safe_state"] == true),
+        "the safe state never showed"
+    );
+    let last = lines.last().unwrap();
+    assert_eq!(last["safe_state"], false, "{last}");
+    let s = finish_run(g);
+    let entries = s["plant"]["safe_state_entries"].as_u64().unwrap();
+    assert!(entries >= 1, "{s}");
+    assert_eq!(
+        last["episodes_total"].as_u64(),
+        Some(entries),
+        "{last}\n{s}"
+    );
+    let e = &last["episodes"][0];
+    assert_eq!(e["cause"], "commands-missing", "{e}");
+    let plant_entry = s["faults"]["per_episode"][0]["entry_tick"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(e["safe_tick"].as_u64(), Some(plant_entry), "{e}\n{s}");
+}
