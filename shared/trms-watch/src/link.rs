@@ -62,8 +62,10 @@ impl SessionSpec {
         // at first: the bridge and a monitor start in any order and survive each other.
         set("connect/timeout_ms", "-1".into())?;
         set("connect/exit_on_failure", "false".into())?;
-        set("connect/retry/period_init_ms", "250".into())?;
-        set("connect/retry/period_max_ms", "2000".into())?;
+        set(
+            "connect/retry",
+            "{period_init_ms: 250, period_max_ms: 2000, period_increase_factor: 2}".into(),
+        )?;
         set(
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),

@@ -316,7 +316,7 @@ mod tests {
     fn stamp(k: u64, published_ns: u64) -> Stamp {
         Stamp {
             seq: k,
-            scheduled_ns: k * 1_000_000,
+            scheduled_ns: (k + 1) * 1_000_000,
             published_ns,
         }
     }
@@ -326,7 +326,7 @@ mod tests {
         let cfg = WatchConfig::from_stack(&StackConfig::default(), false);
         let mut w = Watch::new(cfg);
         for k in 0..500u64 {
-            let t = k * 1_000_000;
+            let t = (k + 1) * 1_000_000;
             let m = MeasurementV1 {
                 stamp: stamp(k, t + 20_000),
                 angle: [0.1, -0.2],
@@ -352,7 +352,7 @@ mod tests {
             w.measurement(&m, t);
             w.after_poll(|c| panic!("no episode: {c:?}"));
         }
-        let s = w.snapshot(500_000_000);
+        let s = w.snapshot(501_000_000);
         assert_eq!(s.tick, 499);
         assert_eq!(s.angles, Some(Axes::new(0.1, -0.2)));
         assert_eq!(s.reference, Some(Axes::new(0.5, 0.0)));
