@@ -379,7 +379,7 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     let run = dir.path("run");
     let g = start_run(&run, "stabilize", "8", None);
     monitor_once(&run);
-    let mut mon = Command::new(bin("trms"))
+    let mon = Command::new(bin("trms"))
         .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

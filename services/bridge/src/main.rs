@@ -153,7 +153,7 @@ fn run() -> i32 {
 
 /// Keeps what the bridge forwards of one sample.
 fn collect(out: &mut Outbox, s: SampleRef<'_>, decimation: u64) {
-    let every = |seq: u64| seq % decimation == 0;
+    let every = |seq: u64| seq.is_multiple_of(decimation);
     match s {
         SampleRef::Measurement(m) if every(m.stamp.seq) && !m.stamp.is_end_of_run() => {
             out.samples.push((

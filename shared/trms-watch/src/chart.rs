@@ -80,7 +80,7 @@ impl Joiner {
     }
 
     fn wanted(&self, seq: u64) -> bool {
-        seq % self.decimation == 0
+        seq.is_multiple_of(self.decimation)
     }
 
     fn join(&self, m: &MeasurementV1, c: &CommandV1) -> ChartPoint {

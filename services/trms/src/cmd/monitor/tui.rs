@@ -229,10 +229,13 @@ fn help(f: &mut Frame, area: Rect) {
     );
 }
 
+/// A named, coloured series of (t, value) points.
+type Series<'a> = (&'a str, &'a [(f64, f64)], Color);
+
 /// One chart of two series over the window.
 fn series_chart<'a>(
     title: &'a str,
-    data: [(&'a str, &'a [(f64, f64)], Color); 2],
+    data: [Series<'a>; 2],
     x: [f64; 2],
     unit: &'a str,
 ) -> Chart<'a> {
