@@ -142,3 +142,25 @@ fn tools_attach_over_iceoryx2_only() {
     let sample_topic = MeasurementV1::TOPIC;
     assert_eq!(sample_topic.name(), "measurement");
 }
+
+#[test]
+fn the_plants_wiring_never_counts_a_tool() {
+    use trms_contract::samples::CommandV1;
+    let cfg = config(Transport::Iceoryx2, "toolwiring", 0);
+    let _clean = Clean(cfg.clone());
+    let plant = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
+    let _tx = plant.publisher::<MeasurementV1>().unwrap();
+    // A monitor and a rogue command publisher attach first: the loop is still not wired.
+    let tool = Ports::open(&cfg, Endpoint::Tool("monitor")).unwrap();
+    let _mon = tool.subscriber::<MeasurementV1>(Wake::Polled, 64).unwrap();
+    let _rogue = tool.publisher::<CommandV1>().unwrap();
+    assert!(!plant.receivers_present::<MeasurementV1>());
+    assert!(!plant.publisher_present::<CommandV1>());
+    // The observer and the controller: now it is.
+    let obs = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
+    let _rx = obs.subscriber::<MeasurementV1>(Wake::Woken, 16).unwrap();
+    let ctl = Ports::open(&cfg, Endpoint::Service(ServiceId::Controller)).unwrap();
+    let _cmd = ctl.publisher::<CommandV1>().unwrap();
+    assert!(plant.receivers_present::<MeasurementV1>());
+    assert!(plant.publisher_present::<CommandV1>());
+}
