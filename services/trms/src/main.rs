@@ -31,6 +31,8 @@ enum Command {
     Sim(cmd::sim::SimArgs),
     /// Run the loop as four processes (plant, observer, controller, logger) over iceoryx2.
     Run(cmd::run::RunArgs),
+    /// Watch a running stack live (terminal UI, or --once/--json), locally or over zenoh.
+    Monitor(cmd::monitor::MonitorArgs),
     /// Break a running stack on purpose: kill, stop, rogue commands, CPU hog.
     Inject(cmd::inject::InjectArgs),
     /// Run the stack for minutes to hours under a seeded random schedule of faults, and
@@ -96,6 +98,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::run(a),
         Command::Inject(a) => cmd::inject::run(a),
         Command::Soak(a) => soak::run(a),
+        Command::Monitor(a) => cmd::monitor::run(a),
         Command::Tables(a) => cmd::tables::run(a),
         Command::Tune(a) => cmd::tune::run(a),
         Command::Robust(a) => cmd::robust::run(a),

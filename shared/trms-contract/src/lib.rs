@@ -3,8 +3,11 @@
 //! - [`samples`]: the fixed-size `#[repr(C)]` samples, versioned in their type names, and the
 //!   [`Sample`](samples::Sample) trait every transport and the log see them through;
 //! - [`topic`]: the topics of a stack and the services that make it up;
-//! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`);
+//! - [`stack`]: the stack's TOML configuration (the core's run configuration plus `[stack]`,
+//!   `[rig]` and `[bridge]`);
 //! - [`rig`]: its `[rig]` section, the plant's hardware (simulator or a comedi DAQ board);
+//! - [`bridge`]: its `[bridge]` section, the optional zenoh bridge, and the bridge's key space;
+//! - [`monitor`]: the monitor's snapshot of a running stack (local, bridged, remote);
 //! - [`summary`]: one typed summary per service, as written into the run directory;
 //! - [`run`]: the typed summary of a whole run (`trms run`);
 //! - [`binlog`]: the binary sample log (`samples.bin`).
@@ -12,6 +15,8 @@
 //! Data flows one way: `trms-core` <- contract <- runtime <- services and benchmarks.
 
 pub mod binlog;
+pub mod bridge;
+pub mod monitor;
 pub mod rig;
 pub mod run;
 pub mod samples;

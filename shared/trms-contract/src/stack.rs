@@ -281,6 +281,8 @@ pub struct StackConfig {
     pub core: Config,
     /// The plant's hardware (`[rig]`, see [`crate::rig`]).
     pub rig: RigSection,
+    /// `[bridge]`: the optional zenoh bridge.
+    pub bridge: crate::bridge::BridgeSection,
 }
 
 #[derive(Debug, Error)]
@@ -293,6 +295,8 @@ pub enum StackConfigError {
     Invalid { key: &'static str, reason: String },
     #[error(transparent)]
     Rig(#[from] RigConfigError),
+    #[error(transparent)]
+    Bridge(#[from] crate::bridge::BridgeError),
 }
 
 fn invalid(key: &'static str, reason: impl Into<String>) -> StackConfigError {
@@ -344,10 +348,20 @@ impl StackConfig {
             Some(v) => RigSection::from_value(v)?,
             None => RigSection::default(),
         };
+        let bridge = match table.remove("bridge") {
+            Some(v) => crate::bridge::BridgeSection::deserialize(v)
+                .map_err(|e| StackConfigError::Parse(format!("[bridge]: {}", e.message())))?,
+            None => Default::default(),
+        };
         let core = Config::from_toml_str(
             &toml::to_string(&table).map_err(|e| StackConfigError::Parse(e.to_string()))?,
         )?;
-        let c = StackConfig { stack, core, rig };
+        let c = StackConfig {
+            stack,
+            core,
+            rig,
+            bridge,
+        };
         c.validate()?;
         Ok(c)
     }
@@ -362,6 +376,10 @@ impl StackConfig {
         t.insert(
             "rig".into(),
             toml::Value::try_from(&self.rig).expect("rig serialises"),
+        );
+        t.insert(
+            "bridge".into(),
+            toml::Value::try_from(&self.bridge).expect("bridge serialises"),
         );
         toml::to_string(&t).expect("serialises")
     }
@@ -458,6 +476,7 @@ impl StackConfig {
             }
         }
         self.rig.validate(s.mode)?;
+        self.bridge.validate(s.transport.is_socket())?;
         // A named iceoryx2 file must exist and parse now, not when the first service starts.
         self.iceoryx()?;
         Ok(())
@@ -496,6 +515,31 @@ mod tests {
         let back = StackConfig::from_toml_str(&d.to_toml_string()).unwrap();
         assert_eq!(back.stack, d.stack);
         assert_eq!(back.rig, d.rig);
+        assert_eq!(back.bridge, d.bridge);
+    }
+
+    #[test]
+    fn the_bridge_section_is_read_and_checked() {
+        let c = StackConfig::from_toml_str(
+            "[bridge]\nenabled = true\nlisten = [\"tcp/127.0.0.1:7447\"]\ndecimation = 10\n",
+        )
+        .unwrap();
+        assert!(c.bridge.enabled);
+        assert_eq!(c.bridge.decimation, 10);
+        let e = StackConfig::from_toml_str("[bridge]\nlisten = [\"tcp/127.0.0.1\"]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("bridge.listen: "), "{e}");
+        let e = StackConfig::from_toml_str("[bridge]\nspeed = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[bridge]") && e.contains("speed"), "{e}");
+        let e = StackConfig::from_toml_str(
+            "[stack]\ntransport = \"uds\"\n[bridge]\nenabled = true\nlisten = [\"tcp/127.0.0.1:1\"]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("bridge.enabled: "), "{e}");
     }
 
     #[test]
