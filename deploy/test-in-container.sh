@@ -54,7 +54,7 @@ done
 case "$e2e$rounds" in *[!0-9]*) echo "test-in-container.sh: --e2e and --rounds take whole numbers" >&2; exit 2 ;; esac
 [ "$(id -u)" = 0 ] || { echo "test-in-container.sh: needs root (systemd-nspawn)" >&2; exit 1; }
 bindir=$(cd "$bindir" 2>/dev/null && pwd) || { echo "test-in-container.sh: no directory $bindir" >&2; exit 1; }
-for b in trms trms-plant trms-observer trms-controller trms-logger; do
+for b in trms trms-plant trms-observer trms-controller trms-logger trms-bridge; do
   [ -x "$bindir/$b" ] || { echo "test-in-container.sh: $bindir/$b missing (cargo build --release --workspace --bins)" >&2; exit 1; }
 done
 suite=$(. /etc/os-release && echo "${VERSION_CODENAME:-}")
@@ -351,10 +351,12 @@ check_install() {
   ct systemctl enable --quiet trms.target || { ok=1; note "systemctl enable trms.target failed"; }
   local n
   n=$(ct systemctl list-unit-files --no-legend 'trms*' | wc -l)
-  [ "$n" = 5 ] || { ok=1; note "unit files: $n"; }
+  [ "$n" = 6 ] || { ok=1; note "unit files: $n"; }
+  # The zenoh bridge is installed but left to the lab to enable: the stack never needs it.
+  [ "$(ct systemctl is-enabled trms-bridge.service 2>/dev/null)" = disabled ] || { ok=1; note "trms-bridge enabled by install.sh"; }
   ct getent passwd trms >/dev/null || { ok=1; note "no user trms"; }
   ct test -d /var/lib/trms/run || { ok=1; note "no /var/lib/trms/run"; }
-  check install "$ok" "install.sh --bin-dir: 5 units (trms.target enabled), user trms ($(ct id -u trms 2>/dev/null)), /etc/trms, /var/lib/trms/run; --dry-run changed and claimed nothing"
+  check install "$ok" "install.sh --bin-dir: 6 units (trms.target enabled, trms-bridge installed but disabled), user trms ($(ct id -u trms 2>/dev/null)), /etc/trms, /var/lib/trms/run; --dry-run changed and claimed nothing"
 }
 
 t_start=

@@ -155,7 +155,10 @@ impl Tmux {
     fn new(tag: &str) -> Self {
         if Command::new("tmux").arg("-V").output().is_err() {
             let deps = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/test-deps.sh");
-            let o = Command::new(deps).arg("tmux").output().expect("test-deps.sh");
+            let o = Command::new(deps)
+                .arg("tmux")
+                .output()
+                .expect("test-deps.sh");
             assert!(o.status.success(), "cannot install tmux: {}", text(&o).1);
         }
         Tmux(format!("trms-{tag}-{}", std::process::id()))

@@ -26,12 +26,8 @@ use trms_runtime::transport::message_len;
 pub enum BenchError {
     #[error(transparent)]
     Spec(#[from] SpecError),
-    #[error("{what}: {source}")]
-    Io {
-        what: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{what}: {cause}")]
+    Io { what: String, cause: std::io::Error },
     #[error("{role} failed ({status}): {stderr}")]
     Stage {
         role: String,
@@ -52,7 +48,7 @@ pub enum BenchError {
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
     let what = what.into();
-    move |source| BenchError::Io { what, source }
+    move |cause| BenchError::Io { what, cause }
 }
 
 /// Where the programs are.

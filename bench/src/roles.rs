@@ -138,7 +138,7 @@ pub fn timer(
     };
     let p = dir.join(TIMER_HGRM);
     wake.write_hgrm(&p)
-        .map_err(|source| SummaryError::Io { path: p, source })?;
+        .map_err(|cause| SummaryError::Io { path: p, cause })?;
     summary::write_json(dir, TIMER_SUMMARY, &s)?;
     Ok(())
 }

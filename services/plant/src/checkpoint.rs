@@ -14,71 +14,18 @@
 //! replayed with rotors off); realtime mode only (lockstep has no wall-clock outage to skip,
 //! and `trms run` ends a lockstep run when its plant dies).
 
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
+pub use trms_contract::checkpoint::{load, path, Checkpoint, Counters};
 use trms_contract::summary::Episode;
 pub use trms_contract::summary::Resumed;
 use trms_core::gate::{GateCounters, SafeCause};
 use trms_core::model::RateState;
-use trms_core::Axes;
 
 /// How often the checkpoint file is rewritten.
 pub const EVERY: Duration = Duration::from_millis(20);
-/// A checkpoint older than this is from another run (or a long-dead one): ignored.
-pub const MAX_AGE: Duration = Duration::from_secs(30);
-
-/// The run's counters that survive a restart.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Counters {
-    pub ticks: u64,
-    pub gate: GateCounters,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Checkpoint {
-    pub instance: String,
-    /// Schedule of tick 0 and the period, ns (monotonic clock).
-    pub t0_ns: u64,
-    pub period_ns: u64,
-    /// The next tick to run and the true state at its start.
-    pub next_k: u64,
-    pub angle: [f64; 2],
-    pub rate: [f64; 2],
-    pub rotor: [f64; 2],
-    pub counters: Counters,
-    /// When this was captured, monotonic ns.
-    pub captured_ns: u64,
-    /// Every restart of this run so far.
-    pub resumes: Vec<Resumed>,
-    /// Every safe-state episode of this run so far (all processes).
-    #[serde(default)]
-    pub episodes: Vec<Episode>,
-}
-
-impl Checkpoint {
-    pub fn state(&self) -> RateState {
-        RateState {
-            angle: Axes::new(self.angle[0], self.angle[1]),
-            rate: Axes::new(self.rate[0], self.rate[1]),
-            rotor: Axes::new(self.rotor[0], self.rotor[1]),
-        }
-    }
-}
-
-pub fn path(log_dir: &str) -> PathBuf {
-    Path::new(log_dir).join("plant.checkpoint.json")
-}
-
-/// The checkpoint to resume from, if there is a fresh one of this instance and period.
-pub fn load(log_dir: &str, instance: &str, period_ns: u64, now_ns: u64) -> Option<Checkpoint> {
-    let text = std::fs::read_to_string(path(log_dir)).ok()?;
-    let c: Checkpoint = serde_json::from_str(&text).ok()?;
-    let fresh = c.captured_ns <= now_ns && now_ns - c.captured_ns < MAX_AGE.as_nanos() as u64;
-    (fresh && c.instance == instance && c.period_ns == period_ns).then_some(c)
-}
 
 const N: usize = 6 + 8 + 2;
 
@@ -336,6 +283,7 @@ fn persist(s: &Shared, file: &Path, run: &RunStatic, mut episodes: Vec<Episode>)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use trms_core::Axes;
 
     #[test]
     fn a_published_state_is_persisted_and_loaded_back() {

@@ -10,12 +10,14 @@
 //! - [`monitor`]: the monitor's snapshot of a running stack (local, bridged, remote);
 //! - [`summary`]: one typed summary per service, as written into the run directory;
 //! - [`run`]: the typed summary of a whole run (`trms run`);
-//! - [`binlog`]: the binary sample log (`samples.bin`).
+//! - [`binlog`]: the binary sample log (`samples.bin`);
+//! - [`checkpoint`]: the plant's checkpoint file, what a restarted plant resumes from.
 //!
 //! Data flows one way: `trms-core` <- contract <- runtime <- services and benchmarks.
 
 pub mod binlog;
 pub mod bridge;
+pub mod checkpoint;
 pub mod monitor;
 pub mod rig;
 pub mod run;

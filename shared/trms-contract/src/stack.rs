@@ -309,30 +309,28 @@ fn invalid(key: &'static str, reason: impl Into<String>) -> StackConfigError {
 /// Why a configuration file could not be used.
 #[derive(Debug, Error)]
 pub enum LoadError {
-    #[error("cannot read config {path}: {source}")]
+    #[error("cannot read config {path}: {cause}")]
     Read {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("bad config {path}: {source}")]
+    #[error("bad config {path}: {cause}")]
     Bad {
         path: PathBuf,
-        #[source]
-        source: StackConfigError,
+        cause: StackConfigError,
     },
 }
 
 impl StackConfig {
     /// Reads and validates a stack configuration file.
     pub fn load(path: &Path) -> Result<Self, LoadError> {
-        let text = std::fs::read_to_string(path).map_err(|source| LoadError::Read {
+        let text = std::fs::read_to_string(path).map_err(|cause| LoadError::Read {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
-        Self::from_toml_str(&text).map_err(|source| LoadError::Bad {
+        Self::from_toml_str(&text).map_err(|cause| LoadError::Bad {
             path: path.to_path_buf(),
-            source,
+            cause,
         })
     }
 

@@ -233,17 +233,15 @@ impl ServiceSummary for BridgeSummary {
 
 #[derive(Debug, Error)]
 pub enum SummaryError {
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {cause}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("{}: not a valid summary ({source})", path.display())]
+    #[error("{}: not a valid summary ({cause})", path.display())]
     Format {
         path: PathBuf,
-        #[source]
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
 }
 
@@ -252,13 +250,13 @@ pub enum SummaryError {
 pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<PathBuf, SummaryError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |source| SummaryError::Io { path, source }
+        move |cause| SummaryError::Io { path, cause }
     };
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let p = dir.join(name);
-    let text = serde_json::to_string_pretty(value).map_err(|source| SummaryError::Format {
+    let text = serde_json::to_string_pretty(value).map_err(|cause| SummaryError::Format {
         path: p.clone(),
-        source,
+        cause,
     })?;
     let tmp = dir.join(format!(".{name}.tmp"));
     std::fs::write(&tmp, text + "\n").map_err(io(&tmp))?;
@@ -268,13 +266,13 @@ pub fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> Result<Path
 
 /// Reads JSON of type `T` from `path`.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, SummaryError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SummaryError::Io {
+    let text = std::fs::read_to_string(path).map_err(|cause| SummaryError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     })?;
-    serde_json::from_str(&text).map_err(|source| SummaryError::Format {
+    serde_json::from_str(&text).map_err(|cause| SummaryError::Format {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 

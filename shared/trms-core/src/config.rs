@@ -97,16 +97,24 @@ pub struct Config {
     pub indices: IndexConfig,
 }
 
+/// The section's error is part of the message, not a `source()`: printed as a chain (anyhow's
+/// `{:#}`), a source would repeat it.
 #[derive(Debug, Error)]
 pub enum ConfigError {
     #[error("{0}")]
     Parse(String),
     #[error("plant: {0}")]
-    Params(#[from] ParamsError),
+    Params(ParamsError),
     #[error("model: {0}")]
     ModelParams(ParamsError),
     #[error("{key}: {reason}")]
     Invalid { key: &'static str, reason: String },
+}
+
+impl From<ParamsError> for ConfigError {
+    fn from(e: ParamsError) -> Self {
+        ConfigError::Params(e)
+    }
 }
 
 fn invalid(key: &'static str, reason: impl Into<String>) -> ConfigError {
@@ -366,6 +374,27 @@ fn location(src: &str, span: Option<std::ops::Range<usize>>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The message and its chain of sources, joined as anyhow's `{:#}` prints them.
+    fn chain(e: &dyn std::error::Error) -> String {
+        let mut s = e.to_string();
+        let mut cur = e.source();
+        while let Some(c) = cur {
+            s += &format!(": {c}");
+            cur = c.source();
+        }
+        s
+    }
+
+    #[test]
+    fn a_bad_parameter_is_named_once_in_the_printed_chain() {
+        for text in ["[plant]\nm_mr = -1\n", "[model]\nm_mr = -1\n"] {
+            let e = Config::from_toml_str(text).unwrap_err();
+            let printed = chain(&e);
+            assert_eq!(printed.matches("must be positive").count(), 1, "{printed}");
+            assert!(printed.contains("m_mr"), "{printed}");
+        }
+    }
 
     #[test]
     fn empty_file_is_the_default() {

@@ -27,10 +27,17 @@ use thiserror::Error;
 pub enum SimError {
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// As [`ConfigError::Params`]: the cause in the message, not as a source.
     #[error("filter design: {0}")]
-    Lti(#[from] LtiError),
+    Lti(LtiError),
     #[error("duration must be positive and finite, got {0}")]
     Duration(f64),
+}
+
+impl From<LtiError> for SimError {
+    fn from(e: LtiError) -> Self {
+        SimError::Lti(e)
+    }
 }
 
 /// Everything known about one tick.

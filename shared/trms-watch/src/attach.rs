@@ -13,7 +13,9 @@ use trms_contract::stack::StackConfig;
 use trms_contract::summary::read_json;
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
-use trms_runtime::transport::{Endpoint, Msg, Ports, Subscribe, TransportError, Wake};
+use trms_runtime::transport::{
+    foreign_owner, Endpoint, Msg, Ports, Subscribe, TransportError, Wake,
+};
 
 /// Where to look for a stack.
 #[derive(Debug, Clone)]
@@ -100,6 +102,12 @@ pub fn locate(w: &Where) -> Result<Found, AttachError> {
         return Err(no(format!(
             "the stack's samples travel over {} sockets: a monitor attaches over iceoryx2 only",
             cfg.stack.transport.name()
+        )));
+    }
+    if let Some(uid) = cfg.iceoryx().ok().as_ref().and_then(foreign_owner) {
+        return Err(no(format!(
+            "not permitted: the stack of instance `{}` belongs to uid {uid}, and only that user (or root) may attach to it",
+            cfg.stack.instance
         )));
     }
     if !measurement_service_exists(&cfg) {

@@ -104,14 +104,12 @@ pub struct SoakReport {
 
 /// Live figures from the plant's checkpoint: (safe-state entries, worst detection, t0).
 pub fn live_counters(run: &Path) -> Option<(u64, u64, u64)> {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("plant.checkpoint.json")).ok()?)
-            .ok()?;
-    let c = &v["counters"]["gate"];
+    let text = std::fs::read_to_string(trms_contract::checkpoint::path(run)).ok()?;
+    let c: trms_contract::checkpoint::Checkpoint = serde_json::from_str(&text).ok()?;
     Some((
-        c["safe_entries"].as_u64()?,
-        c["max_detection"].as_u64()?,
-        v["t0_ns"].as_u64()?,
+        c.counters.gate.safe_entries,
+        c.counters.gate.max_detection,
+        c.t0_ns,
     ))
 }
 
@@ -169,7 +167,44 @@ pub fn run(a: SoakArgs) -> anyhow::Result<()> {
     } else {
         print!("{}", markdown(&report, &inj.injected));
     }
+    let broken = violations(&report, run_plan.cfg.stack.max_missed_commands);
+    if !broken.is_empty() {
+        anyhow::bail!("the soak broke its invariants: {}", broken.join("; "));
+    }
     Ok(())
+}
+
+/// Leak growth over a run (first fifth against last fifth, per service) above which a soak
+/// fails: a descriptor or two comes and goes with a restart's timing, a leak grows per fault.
+const LEAK_SLACK: i64 = 2;
+
+/// What the soak promises, each broken promise in words (empty: the run kept them all).
+fn violations(r: &SoakReport, max_missed_commands: u32) -> Vec<String> {
+    let mut v = Vec::new();
+    let mut nonzero = |what: &str, n: u64| {
+        if n > 0 {
+            v.push(format!("{what} {n}"));
+        }
+    };
+    nonzero("invalid commands applied", r.invalid_commands_applied);
+    nonzero("unaccounted ticks", r.unaccounted_ticks);
+    nonzero("crashes of unfaulted services", r.unfaulted_crashes);
+    if let Some(d) = r.worst_command_loss_detection {
+        if d > f64::from(max_missed_commands) {
+            v.push(format!(
+                "a command loss detected after {d} ticks (max_missed_commands {max_missed_commands})"
+            ));
+        }
+    }
+    for (what, g) in [
+        ("descriptors", r.leaks.fds),
+        ("shared-memory entries", r.leaks.shm_entries),
+    ] {
+        if g > LEAK_SLACK {
+            v.push(format!("{what} grew by {g}"));
+        }
+    }
+    v
 }
 
 /// The tick of a monotonic instant on the run's schedule.
@@ -370,4 +405,48 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
         r.leaks.shm_entries
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clean() -> SoakReport {
+        SoakReport {
+            duration_s: 60.0,
+            seed: 1,
+            rate_per_min: 2.0,
+            faults: BTreeMap::new(),
+            invalid_commands_applied: 0,
+            unaccounted_ticks: 0,
+            unfaulted_crashes: 0,
+            leaks: sample::Growth::default(),
+            unexplained_episodes: 3,
+            worst_command_loss_detection: Some(3.0),
+            cycles: 60_000,
+            restarts: BTreeMap::new(),
+            run_dir: PathBuf::from("runs/x"),
+        }
+    }
+
+    #[test]
+    fn a_clean_run_keeps_every_promise() {
+        assert!(violations(&clean(), 3).is_empty());
+    }
+
+    #[test]
+    fn each_broken_promise_is_named() {
+        let mut r = clean();
+        r.invalid_commands_applied = 1;
+        r.unaccounted_ticks = 7;
+        r.unfaulted_crashes = 2;
+        r.worst_command_loss_detection = Some(4.0);
+        r.leaks.fds = 3;
+        r.leaks.shm_entries = 1;
+        let v = violations(&r, 3);
+        assert_eq!(v.len(), 5, "{v:?}");
+        assert!(v[0].contains("invalid commands applied 1"));
+        assert!(v[3].contains("4 ticks"));
+        assert!(v[4].contains("descriptors grew by 3"));
+    }
 }

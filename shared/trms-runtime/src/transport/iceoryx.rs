@@ -89,6 +89,9 @@ impl Ice {
         // which a stack that restarts its services does routinely: errors only, unless
         // IOX2_LOG_LEVEL asks for more.
         set_log_level_from_env_or(LogLevel::Error);
+        if let Some(owner_uid) = foreign_owner(&ice) {
+            return Err(TransportError::NotPermitted { owner_uid });
+        }
         Ok(Self {
             node: node(&ice, name)?,
             tool,
@@ -308,6 +311,48 @@ pub fn node(cfg: &iceoryx2::config::Config, name: &str) -> Result<Node<S>, Trans
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
         .map_err(|x| e("node", name, x))
+        .inspect(|_| restrict_node_counter(&cfg.global.prefix.to_string()))
+}
+
+/// The owner of a stack's shared memory when that is another user: the stack's segments are
+/// its owner's only, so this process could not attach (iceoryx2 would fail with an error that
+/// does not say why). None when they are this user's, when there are none, or for root.
+pub fn foreign_owner(cfg: &iceoryx2::config::Config) -> Option<u32> {
+    use std::os::unix::fs::MetadataExt;
+    let prefix = cfg.global.prefix.to_string();
+    let me = nix::unistd::geteuid();
+    if prefix.is_empty() || me.is_root() {
+        return None;
+    }
+    std::fs::read_dir("/dev/shm")
+        .ok()?
+        .flatten()
+        .filter(|f| f.file_name().to_string_lossy().starts_with(&prefix))
+        .filter_map(|f| f.metadata().ok())
+        .map(|m| m.uid())
+        .find(|u| *u != me.as_raw())
+}
+
+/// iceoryx2 creates its per-prefix node-id counter (`<prefix>…global_mgmt` in /dev/shm)
+/// readable and writable by everyone (any process may take a node id); every other segment
+/// of a stack is the owner's only. The stack's processes run as one user, and another user
+/// able to write the counter could make node ids collide: the owner only, for that too.
+/// Best effort: a process that does not own the file leaves it as it is.
+fn restrict_node_counter(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    if prefix.is_empty() {
+        return;
+    }
+    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for f in rd.flatten() {
+        let n = f.file_name();
+        let n = n.to_string_lossy();
+        if n.starts_with(prefix) && n.ends_with(".global_mgmt") {
+            let _ = std::fs::set_permissions(f.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 /// Removes what dead nodes of this configuration left behind (shared memory, node and service

@@ -12,7 +12,7 @@
 mod iceoryx;
 mod socket;
 
-pub use iceoryx::{cleanup_dead_nodes, remove_leftovers, TOOL_PORT};
+pub use iceoryx::{cleanup_dead_nodes, foreign_owner, remove_leftovers, TOOL_PORT};
 
 use crate::clock::now_ns;
 use std::path::PathBuf;
@@ -27,19 +27,17 @@ use trms_contract::topic::{ServiceId, Topic};
 pub enum TransportError {
     #[error("{0}")]
     Setup(String),
-    #[error("{what}: {source}")]
-    Io {
-        what: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{what}: {cause}")]
+    Io { what: String, cause: std::io::Error },
     #[error("{0} is not supported over {1}")]
     Unsupported(&'static str, &'static str),
+    #[error("not permitted: the stack's shared memory belongs to uid {owner_uid}, and only that user (or root) may attach to it")]
+    NotPermitted { owner_uid: u32 },
 }
 
 pub(crate) fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> TransportError {
     let what = what.into();
-    move |source| TransportError::Io { what, source }
+    move |cause| TransportError::Io { what, cause }
 }
 
 /// A received message.

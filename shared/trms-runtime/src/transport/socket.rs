@@ -340,7 +340,7 @@ impl<T: Sample> SockSub<T> {
                 Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => Ok(None),
                 Err(e) => Err(TransportError::Io {
                     what: "recv".into(),
-                    source: e.into(),
+                    cause: e.into(),
                 }),
             };
         }
@@ -374,7 +374,7 @@ impl<T: Sample> SockSub<T> {
                 Err(e) => {
                     return Err(TransportError::Io {
                         what: "recvmsg".into(),
-                        source: e.into(),
+                        cause: e.into(),
                     })
                 }
             };
