@@ -31,8 +31,7 @@ pub fn setup(priority: u8, cpu: i32) -> RtReport {
                  (grant CAP_SYS_NICE or LimitRTPRIO)"
             )),
         }
-        // SAFETY: mlockall has no memory-safety preconditions.
-        if unsafe { nix::libc::mlockall(nix::libc::MCL_CURRENT | nix::libc::MCL_FUTURE) } != 0 {
+        if !lock_memory() {
             r.warnings
                 .push("mlockall not permitted; pages may fault on the loop".into());
         }
@@ -53,4 +52,20 @@ pub fn setup(priority: u8, cpu: i32) -> RtReport {
         eprintln!("warning: {w}");
     }
     r
+}
+
+/// Locks the process's memory: everything mapped now is brought in and locked; what is
+/// mapped later is locked page by page as it is touched (`MCL_ONFAULT`), not populated whole
+/// inside `mmap`. iceoryx2 maps a restarted peer's segments lazily, on the loop thread, in
+/// the next send or receive: with `MCL_FUTURE` alone, mapping a restarted controller's 2 MB
+/// command segment held the plant's loop 0.8-1.3 ms (strace -T), 20-30 us without the lock.
+fn lock_memory() -> bool {
+    use nix::libc::{mlockall, MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT};
+    // SAFETY: mlockall has no memory-safety preconditions.
+    unsafe {
+        mlockall(MCL_CURRENT) == 0
+            && (mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0
+                // Kernels before 4.4 have no MCL_ONFAULT: lock future mappings whole.
+                || mlockall(MCL_CURRENT | MCL_FUTURE) == 0)
+    }
 }
