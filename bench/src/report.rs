@@ -234,8 +234,19 @@ pub fn best_variant(cells: &[LoopResult], payload: usize) -> Option<&LoopResult>
 
 pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
     let mut s = String::new();
+    header(&mut s, r);
+    targets(&mut s, r);
+    where_the_time_goes(&mut s, r);
+    full_tables(&mut s, r);
+    fan_out(&mut s, r);
+    other_rates(&mut s, r);
+    plots_micro_and_reproduce(&mut s, r);
+    s
+}
+
+/// The title and how the matrix was measured.
+fn header(s: &mut String, r: &MatrixReport<'_>) {
     let m = r.machine;
-    let cells = r.cells;
     let _ = writeln!(s, "# Loop latency: transports x waiting strategies\n");
     let _ = writeln!(
         s,
@@ -247,13 +258,17 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         m.date_utc, m.cpu, m.cores, m.kernel, r.command, r.cell_duration_s, r.cell_duration_s
     );
     let _ = writeln!(s, "## What each variant does\n\n{VARIANTS}\n");
+}
 
+/// The issue's targets, each with its measured figures and a verdict.
+fn targets(s: &mut String, r: &MatrixReport<'_>) {
+    let cells = r.cells;
+    let p_small = r.payloads.first().copied().unwrap_or(64);
     // Targets.
     let _ = writeln!(
         s,
         "## Targets\n\n| target | measured | verdict |\n|---|---|---|"
     );
-    let p_small = r.payloads.first().copied().unwrap_or(64);
     let p_big = r.payloads.last().copied().unwrap_or(65536);
     for w in [Wait::Block, Wait::Timed] {
         if let (Some(i), Some(u), Some(d)) = (
@@ -326,7 +341,11 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         );
     }
     let _ = writeln!(s);
+}
 
+/// Where the time goes: the blocking chain's e2e split into wake, send, hop, transfer.
+fn where_the_time_goes(s: &mut String, r: &MatrixReport<'_>) {
+    let cells = r.cells;
     // Where the time goes.
     let _ = writeln!(
         s,
@@ -364,7 +383,11 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         }
     }
     let _ = writeln!(s);
+}
 
+/// Every variant at 1 kHz, one table per payload and fan-out.
+fn full_tables(s: &mut String, r: &MatrixReport<'_>) {
+    let cells = r.cells;
     // Full tables.
     let _ = writeln!(s, "## All variants at 1 kHz\n");
     for &subs in r.subscribers {
@@ -387,7 +410,11 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
             let _ = writeln!(s);
         }
     }
+}
 
+/// What extra passive subscribers cost.
+fn fan_out(s: &mut String, r: &MatrixReport<'_>) {
+    let cells = r.cells;
     // Fan-out.
     if let Some(&subs) = r.subscribers.iter().find(|&&n| n > 0) {
         let _ = writeln!(
@@ -418,7 +445,12 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         }
         let _ = writeln!(s);
     }
+}
 
+/// The rates other than 1 kHz.
+fn other_rates(s: &mut String, r: &MatrixReport<'_>) {
+    let cells = r.cells;
+    let p_small = r.payloads.first().copied().unwrap_or(64);
     // Rates.
     let fast: Vec<&LoopResult> = cells.iter().filter(|c| c.rate != 1000.0).collect();
     if !fast.is_empty() {
@@ -433,7 +465,10 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         }
         let _ = writeln!(s);
     }
+}
 
+/// The percentile plots, the criterion medians and the commands to reproduce.
+fn plots_micro_and_reproduce(s: &mut String, r: &MatrixReport<'_>) {
     if !r.plots.is_empty() {
         let _ = writeln!(s, "## Percentile distributions (e2e)\n");
         for (cap, f) in r.plots {
@@ -465,5 +500,4 @@ pub fn matrix_markdown(r: &MatrixReport<'_>) -> String {
         s,
         "## Reproduce\n\n```\ncargo build --release --workspace --bins\ntarget/release/trms bench matrix --out runs/bench-matrix            # full matrix\ntarget/release/trms bench matrix --quick --out runs/bench-quick      # under two minutes\ntarget/release/trms bench matrix --resume --out runs/bench-matrix   # continue an interrupted one\ntarget/release/trms bench loop --transport uds --wait timed --payload 4096 --duration 10\ncargo bench -p trms-bench --bench steps                              # micro-benchmarks\n```"
     );
-    s
 }
