@@ -5,6 +5,7 @@
 
 mod cmd;
 mod faults;
+mod inputs;
 mod plot;
 mod replay;
 mod report;

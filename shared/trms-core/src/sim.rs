@@ -30,7 +30,7 @@ pub enum SimError {
     /// As [`ConfigError::Params`]: the cause in the message, not as a source.
     #[error("filter design: {0}")]
     Lti(LtiError),
-    #[error("duration must be positive and finite, got {0}")]
+    #[error("duration must be positive and at most {MAX_DURATION_S} s (a day), got {0}")]
     Duration(f64),
 }
 
@@ -39,6 +39,10 @@ impl From<LtiError> for SimError {
         SimError::Lti(e)
     }
 }
+
+/// The longest in-process run: a day of simulated time (86.4 M ticks at 1 kHz, minutes of
+/// CPU). A longer one is a typo, not a run anybody waits for.
+pub const MAX_DURATION_S: f64 = 86_400.0;
 
 /// Everything known about one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -194,7 +198,7 @@ pub fn run_closed_loop(
     duration_s: f64,
     mut on_tick: impl FnMut(&TickRecord),
 ) -> Result<RunSummary, SimError> {
-    if !(duration_s.is_finite() && duration_s > 0.0) {
+    if !(duration_s > 0.0 && duration_s <= MAX_DURATION_S) {
         return Err(SimError::Duration(duration_s));
     }
     let (mut observer, mut controller) = build_loop(cfg, scenario, law)?;

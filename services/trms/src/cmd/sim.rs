@@ -160,15 +160,6 @@ pub fn simulate_rows_to_plots(
     plot::controls(&dir.join("controls.png"), title, rows)
 }
 
-#[derive(serde::Deserialize)]
-struct InputRow {
-    t: f64,
-    #[serde(rename = "U_h")]
-    u_h: f64,
-    #[serde(rename = "U_v")]
-    u_v: f64,
-}
-
 #[derive(serde::Serialize)]
 struct StateRow {
     t: f64,
@@ -212,43 +203,10 @@ fn parse_x0(s: &str) -> anyhow::Result<RateState> {
 
 fn open_loop(cfg: &Config, inputs: &Path, out: &Path, x0: Option<&str>) -> anyhow::Result<()> {
     let x0 = x0.map(parse_x0).transpose()?.unwrap_or_default();
-    let mut rd = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(inputs)
+    let file = std::fs::File::open(inputs)
         .with_context(|| format!("cannot read {}", inputs.display()))?;
-    let headers = rd
-        .headers()
-        .with_context(|| format!("{}: no header line", inputs.display()))?
-        .clone();
-    for need in ["t", "U_h", "U_v"] {
-        if !headers.iter().any(|h| h == need) {
-            bail!(
-                "{}: missing column `{need}` (need t,U_h,U_v)",
-                inputs.display()
-            );
-        }
-    }
-    let mut data: Vec<(f64, Axes<f64>)> = Vec::new();
-    for (i, r) in rd.deserialize::<InputRow>().enumerate() {
-        let line = i + 2;
-        let r = r.with_context(|| format!("{} line {line}", inputs.display()))?;
-        if ![r.t, r.u_h, r.u_v].iter().all(|x| x.is_finite()) {
-            bail!("{} line {line}: values must be finite", inputs.display());
-        }
-        if let Some((t_prev, _)) = data.last() {
-            if r.t <= *t_prev {
-                bail!(
-                    "{} line {line}: t = {} does not increase (previous {t_prev})",
-                    inputs.display(),
-                    r.t
-                );
-            }
-        }
-        data.push((r.t, Axes::new(r.u_h, r.u_v)));
-    }
-    if data.is_empty() {
-        bail!("{}: no input rows", inputs.display());
-    }
+    let data = crate::inputs::read(std::io::BufReader::new(file))
+        .with_context(|| inputs.display().to_string())?;
     let clipped = data
         .iter()
         .filter(|(_, u)| u.h.abs() > 1.0 || u.v.abs() > 1.0)
