@@ -41,7 +41,9 @@ struct InputRow {
 /// The rows of an input file: `(t, duty)`, times increasing within `[0, MAX_T_S]`, values
 /// finite (duties outside [-1, 1] are kept: the caller warns and the plant clamps them).
 pub fn read(rd: impl Read) -> Result<Vec<(f64, Axes<f64>)>, InputsError> {
-    let mut rd = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(rd);
+    let mut rd = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(rd);
     let headers = rd
         .headers()
         .map_err(|e| InputsError::NoHeader(e.to_string()))?
@@ -89,7 +91,10 @@ mod tests {
     #[test]
     fn a_file_with_extra_columns_and_spaces_reads() {
         let d = read("t, U_h, U_v, note\n0, 0.1, 0.2, a\n0.5, -1, 1, b\n".as_bytes()).unwrap();
-        assert_eq!(d, vec![(0.0, Axes::new(0.1, 0.2)), (0.5, Axes::new(-1.0, 1.0))]);
+        assert_eq!(
+            d,
+            vec![(0.0, Axes::new(0.1, 0.2)), (0.5, Axes::new(-1.0, 1.0))]
+        );
     }
 
     #[test]
@@ -106,8 +111,14 @@ mod tests {
                     previous: 1.0,
                 },
             ),
-            ("t,U_h,U_v\n1e12,0,0\n", InputsError::OutOfRange { line: 2, t: 1e12 }),
-            ("t,U_h,U_v\n-1,0,0\n", InputsError::OutOfRange { line: 2, t: -1.0 }),
+            (
+                "t,U_h,U_v\n1e12,0,0\n",
+                InputsError::OutOfRange { line: 2, t: 1e12 },
+            ),
+            (
+                "t,U_h,U_v\n-1,0,0\n",
+                InputsError::OutOfRange { line: 2, t: -1.0 },
+            ),
         ];
         for (text, want) in cases {
             assert_eq!(read(text.as_bytes()).unwrap_err(), want, "{text:?}");

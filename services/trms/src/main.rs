@@ -72,6 +72,11 @@ struct ConfigArgs {
 fn print_config(a: &ConfigArgs) -> anyhow::Result<()> {
     if let Some(root) = &a.iceoryx2 {
         use iceoryx2::prelude::{Path, SemanticString};
+        if !root.starts_with('/') {
+            anyhow::bail!(
+                "--iceoryx2 takes an absolute root path (e.g. /run/trms/iceoryx2), got `{root}`"
+            );
+        }
         let mut c = iceoryx2::config::Config::default();
         let p =
             Path::new(root.as_bytes()).map_err(|e| anyhow::anyhow!("root path `{root}`: {e:?}"))?;

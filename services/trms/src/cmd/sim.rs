@@ -203,8 +203,8 @@ fn parse_x0(s: &str) -> anyhow::Result<RateState> {
 
 fn open_loop(cfg: &Config, inputs: &Path, out: &Path, x0: Option<&str>) -> anyhow::Result<()> {
     let x0 = x0.map(parse_x0).transpose()?.unwrap_or_default();
-    let file = std::fs::File::open(inputs)
-        .with_context(|| format!("cannot read {}", inputs.display()))?;
+    let file =
+        std::fs::File::open(inputs).with_context(|| format!("cannot read {}", inputs.display()))?;
     let data = crate::inputs::read(std::io::BufReader::new(file))
         .with_context(|| inputs.display().to_string())?;
     let clipped = data

@@ -32,8 +32,8 @@ pub struct TuneArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Most objective evaluations (each runs two 50 s scenarios).
-    #[arg(long, default_value_t = 300)]
-    max_evals: usize,
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..))]
+    max_evals: u64,
     /// Weight of the chattering index in the objective.
     #[arg(long, default_value_t = 2.0)]
     chatter_weight: f64,
@@ -212,7 +212,7 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
     );
     let mut evals = 1;
     let bar = indicatif::ProgressBar::new(a.max_evals as u64);
-    let report = |evals: usize, what: &str, obj: f64, p: &[f64; 4]| {
+    let report = |evals: u64, what: &str, obj: f64, p: &[f64; 4]| {
         bar.set_position(evals as u64);
         bar.println(format!(
             "{evals:>4}: {what}: objective {obj:.2} (H+V {:.1} {:.1} {:.1} {:.1})",
