@@ -211,9 +211,9 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
         parts[0], parts[1], parts[2], parts[3]
     );
     let mut evals = 1;
-    let bar = indicatif::ProgressBar::new(a.max_evals as u64);
+    let bar = indicatif::ProgressBar::new(a.max_evals);
     let report = |evals: u64, what: &str, obj: f64, p: &[f64; 4]| {
-        bar.set_position(evals as u64);
+        bar.set_position(evals);
         bar.println(format!(
             "{evals:>4}: {what}: objective {obj:.2} (H+V {:.1} {:.1} {:.1} {:.1})",
             p[0], p[1], p[2], p[3]
@@ -267,7 +267,7 @@ pub fn run(a: TuneArgs) -> anyhow::Result<()> {
             }
             _ => sigma *= 1.5f64.powf(-0.25),
         }
-        bar.set_position(evals as u64);
+        bar.set_position(evals);
     }
     bar.finish_and_clear();
     println!(

@@ -109,6 +109,9 @@ fn median(mut v: Vec<u64>) -> Option<u64> {
     v.get(v.len() / 2).copied()
 }
 
+/// A sampled figure over the run: (seconds since the start, value).
+type Series = Vec<(f64, u64)>;
+
 fn growth_of(series: &[(f64, u64)]) -> i64 {
     if series.len() < 4 {
         return 0;
@@ -127,7 +130,7 @@ fn growth_of(series: &[(f64, u64)]) -> i64 {
 
 impl Sampler {
     pub fn growth(&self) -> Growth {
-        let mut by: BTreeMap<ServiceId, (Vec<(f64, u64)>, Vec<(f64, u64)>)> = BTreeMap::new();
+        let mut by: BTreeMap<ServiceId, (Series, Series)> = BTreeMap::new();
         for s in &self.samples {
             let e = by.entry(s.service).or_default();
             e.0.push((s.at_s, s.fds));
