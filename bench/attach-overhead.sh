@@ -41,10 +41,10 @@ for i in range(1, rounds + 1):
         age = "-"
         f = f"{out}/{kind}-{i}.remote.jsonl"
         if os.path.exists(f):
-            lines = [l for l in open(f) if l.strip()]
-            if lines:
-                r = json.loads(lines[-1]).get("remote", {})
-                a = r.get("age_ms", {})
-                age = f'{a.get("p50")} / {a.get("p99")} / {a.get("max")}' if isinstance(a, dict) else str(a)
+            ages = sorted(json.loads(l).get("remote", {}).get("age_ms") for l in open(f) if l.strip())
+            ages = [a for a in ages if a is not None]
+            if ages:
+                q = lambda p: ages[min(len(ages) - 1, round(p * (len(ages) - 1)))]
+                age = f"{q(0.5):.1f} / {q(0.99):.1f} / {ages[-1]:.1f} ({len(ages)} snapshots)"
         print(f'| {kind} {i} | {e["p50"]} | {e["p99"]} | {s["deadline_misses"]} | {s["plant"]["missing_commands"]} | {age} |')
 PY
