@@ -1,7 +1,7 @@
 //! The four-process stack over iceoryx2, end to end: the shared-memory loop must reproduce the
 //! in-process simulation bit for bit, and leave nothing behind in shared memory.
 
-use trms_system_tests::{run_prefix, shm_entries, trms, Scratch};
+use trms_system_tests::{run_prefix, serial, shm_entries, trms, Scratch};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
@@ -56,6 +56,7 @@ fn run_and_sim(
 
 #[test]
 fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
+    let _one = serial();
     let dir = Scratch::new("lockstep");
     let (s, run, sim) = run_and_sim(&dir, "lockstep", "square", "3");
     assert_eq!(s["cycles"], 3001);
@@ -112,6 +113,7 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
 
 #[test]
 fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
+    let _one = serial();
     let dir = Scratch::new("realtime");
     let (s, run, sim) = run_and_sim(&dir, "realtime", "sine", "3");
     assert_eq!(s["cycles"], 3001);
@@ -133,6 +135,7 @@ fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
 
 #[test]
 fn a_run_leaves_nothing_in_shared_memory() {
+    let _one = serial();
     let dir = Scratch::new("cleanup");
     let out = dir.path("run");
     let o = trms(&[

@@ -36,6 +36,9 @@ const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Poll instead of waking on every event: a wake-up per tick would take CPU from the loop on
 /// a 2-core machine; the subscriber buffers hold a second of samples.
 const POLL: Duration = Duration::from_millis(10);
+/// Samples of one topic in one poll above which the logger polls again without sleeping
+/// (an eighth of its buffer; a 1 kHz loop brings 10 per poll).
+const CATCH_UP: usize = BUFFER / 8;
 const BUFFER: usize = 1024;
 
 fn main() {
@@ -66,13 +69,14 @@ impl Inputs {
 
 /// Drains one subscriber: `f` for every whole sample except the end-of-run marker; returns
 /// (anything received, end-of-run seen).
+/// Takes every waiting sample; (how many, whether the end of the run was among them).
 fn drain<T: Sample>(
     rx: &mut dyn Subscribe<T>,
     mut f: impl FnMut(&T),
-) -> Result<(bool, bool), TransportError> {
-    let (mut any, mut ended) = (false, false);
+) -> Result<(usize, bool), TransportError> {
+    let (mut any, mut ended) = (0, false);
     while let Some(m) = rx.try_receive()? {
-        any = true;
+        any += 1;
         if let Msg::Whole(s) = m {
             if s.stamp().is_end_of_run() {
                 ended = true;
@@ -166,8 +170,13 @@ fn log_until_end(
     let mut ended = false;
     let mut last_input = now_ns();
     let mut polls = 0u64;
+    let mut backlog = 0;
     while !stopped(stop) {
-        std::thread::sleep(POLL);
+        // A lockstep run (or a logger that fell behind) fills a poll with far more than
+        // 10 ms of a 1 kHz loop: poll again at once rather than let the buffers overflow.
+        if backlog < CATCH_UP {
+            std::thread::sleep(POLL);
+        }
         polls += 1;
         if polls.is_multiple_of(100) {
             // Once a second the files catch up, so health.csv and the trajectory are never
@@ -192,7 +201,8 @@ fn log_until_end(
             asm.command(c);
             out.sample(c);
         })?;
-        let any = m_any || e_any || c_any;
+        backlog = m_any.max(e_any).max(c_any);
+        let any = backlog > 0;
         ended |= m_end;
         asm.assemble(ended && !any, |rec, c| {
             acc.push(rec.k, rec.reference.raw, rec.truth.angle, rec.applied);
