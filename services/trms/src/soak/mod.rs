@@ -320,8 +320,8 @@ fn unfaulted(inj: &Injector) -> u64 {
 }
 
 /// Ticks the plant ran that no trajectory segment holds, outside the faults that lose rows
-/// by design (a stage or the logger down, a failed sensor read, a full disk) and outside the
-/// plant's own outages.
+/// by design (a stage or the logger down, a failed sensor read, a full disk), outside the
+/// plant's own outages and outside its safe-state episodes (ticks it counted as missing).
 fn unaccounted(
     rows: &[TrajectoryRow],
     plant: &PlantSummary,
@@ -335,6 +335,14 @@ fn unaccounted(
         .iter()
         .map(|r| (r.from_tick.saturating_sub(30), r.at_tick + 30))
         .collect();
+    // The plant's own safe-state episodes: a tick whose command never came has no row (the
+    // logger assembles a row from a tick's three samples), and the plant counted it missing.
+    windows.extend(
+        plant
+            .episodes
+            .iter()
+            .map(|e| (e.last_valid_tick, e.exit_tick.unwrap_or(last).max(e.entry_tick))),
+    );
     for f in injected.iter().filter(|f| f.error.is_none()) {
         use FaultKind::*;
         let at = tick_of(f.at_ns, t0, period_ns);
