@@ -337,12 +337,12 @@ fn unaccounted(
         .collect();
     // The plant's own safe-state episodes: a tick whose command never came has no row (the
     // logger assembles a row from a tick's three samples), and the plant counted it missing.
-    windows.extend(
-        plant
-            .episodes
-            .iter()
-            .map(|e| (e.last_valid_tick, e.exit_tick.unwrap_or(last).max(e.entry_tick))),
-    );
+    windows.extend(plant.episodes.iter().map(|e| {
+        (
+            e.last_valid_tick,
+            e.exit_tick.unwrap_or(last).max(e.entry_tick),
+        )
+    }));
     for f in injected.iter().filter(|f| f.error.is_none()) {
         use FaultKind::*;
         let at = tick_of(f.at_ns, t0, period_ns);
