@@ -71,6 +71,13 @@ fn a_short_soak_through_every_fault_kind_keeps_its_invariants() {
     }
     assert_eq!(r["invalid_commands_applied"], 0, "{r}");
     assert_eq!(r["unaccounted_ticks"], 0, "{r}");
+    // A killed plant's restart is an outage of its own: every kill is paired with it.
+    let kp = &r["faults"]["kill-plant"];
+    assert_eq!(
+        kp["episodes"].as_u64(),
+        Some(kp["count"].as_u64().unwrap() - kp["not_injected"].as_u64().unwrap()),
+        "{kp}"
+    );
     assert_eq!(r["unfaulted_crashes"], 0, "{r}");
     // A stage killed or stopped: the plant is in its safe state within max_missed_commands.
     let worst = r["worst_command_loss_detection"]

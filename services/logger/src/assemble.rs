@@ -13,6 +13,14 @@ const GIVE_UP_TICKS: u64 = 64;
 /// Marks an empty ring slot (no real seq is this).
 const EMPTY: u64 = u64::MAX - 1;
 
+/// What became of one tick.
+pub enum Tick<'a> {
+    Row(&'a TickRecord, &'a CommandV2),
+    /// Not assembled: its measurement, estimate or command was lost upstream, or overwritten
+    /// in the subscriber's buffer while the logger lagged.
+    Lost(u64),
+}
+
 pub struct Assembler {
     meas: Vec<MeasurementV1>,
     est: Vec<EstimateV2>,
@@ -84,9 +92,10 @@ impl Assembler {
         self.next_row.saturating_sub(1)
     }
 
-    /// Hands every tick that can be assembled now to `row` (with its command), in seq order.
-    /// `draining`: nothing more will come, so an incomplete tick is counted at once.
-    pub fn assemble(&mut self, draining: bool, mut row: impl FnMut(&TickRecord, &CommandV2)) {
+    /// Hands every tick that can be decided now to `tick`, in seq order: a row (with its
+    /// command), or lost (a sample of it will never come). `draining`: nothing more will
+    /// come, so an incomplete tick is lost at once.
+    pub fn assemble(&mut self, draining: bool, mut tick: impl FnMut(Tick<'_>)) {
         while let Some(maxc) = self.max_cmd {
             if self.next_row > maxc {
                 break;
@@ -95,6 +104,7 @@ impl Assembler {
             let (m, e, c) = (&self.meas[slot(k)], &self.est[slot(k)], &self.cmds[slot(k)]);
             if m.stamp.seq != k || e.stamp.seq != k || c.stamp.seq != k {
                 if maxc - k > GIVE_UP_TICKS || draining {
+                    tick(Tick::Lost(k));
                     self.incomplete += 1;
                     self.next_row += 1;
                     continue;
@@ -111,7 +121,7 @@ impl Assembler {
                 command: c.command(),
                 applied: m.measurement().applied_duty,
             };
-            row(&rec, c);
+            tick(Tick::Row(&rec, c));
             self.rows += 1;
             self.next_row += 1;
         }
@@ -145,10 +155,16 @@ mod tests {
             }
             a.command(&c);
         }
-        a.assemble(false, |r, _| seen.push(r.k));
-        assert_eq!(seen, [5, 6], "7 may still come");
-        a.assemble(true, |r, _| seen.push(r.k));
-        assert_eq!(seen, [5, 6, 8, 9]);
+        let label = |t: Tick<'_>| match t {
+            Tick::Row(r, _) => (r.k, true),
+            Tick::Lost(k) => (k, false),
+        };
+        a.assemble(false, |t| seen.push(label(t)));
+        assert_eq!(seen, [(5, true), (6, true)], "7 may still come");
+        a.assemble(true, |t| seen.push(label(t)));
+        let rows: Vec<u64> = seen.iter().filter(|t| t.1).map(|t| t.0).collect();
+        assert_eq!(rows, [5, 6, 8, 9]);
+        assert_eq!(seen[2], (7, false), "lost, in its place");
         assert_eq!((a.rows, a.incomplete), (4, 1));
         assert_eq!(a.estimate.missed, 1);
     }
@@ -164,7 +180,11 @@ mod tests {
         rogue.duty = [f64::NAN, 0.0];
         a.command(&rogue);
         let mut duty = None;
-        a.assemble(true, |_, c| duty = Some(c.duty));
+        a.assemble(true, |t| {
+            if let Tick::Row(_, c) = t {
+                duty = Some(c.duty)
+            }
+        });
         assert_eq!(duty, Some([0.1, 0.2]));
     }
 }

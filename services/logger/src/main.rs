@@ -10,7 +10,7 @@
 mod assemble;
 mod outputs;
 
-use assemble::Assembler;
+use assemble::{Assembler, Tick};
 use outputs::{next_segment, Outputs};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -204,12 +204,15 @@ fn log_until_end(
         backlog = m_any.max(e_any).max(c_any);
         let any = backlog > 0;
         ended |= m_end;
-        asm.assemble(ended && !any, |rec, c| {
-            acc.push(rec.k, rec.reference.raw, rec.truth.angle, rec.applied);
-            out.row(
-                rec,
-                c.stamp.published_ns.saturating_sub(c.stamp.scheduled_ns),
-            );
+        asm.assemble(ended && !any, |t| match t {
+            Tick::Row(rec, c) => {
+                acc.push(rec.k, rec.reference.raw, rec.truth.angle, rec.applied);
+                out.row(
+                    rec,
+                    c.stamp.published_ns.saturating_sub(c.stamp.scheduled_ns),
+                );
+            }
+            Tick::Lost(k) => out.lost(k),
         });
         health.tick(Figures {
             processed: asm.rows,

@@ -15,7 +15,7 @@ use trms_contract::binlog;
 use trms_contract::samples::{HealthV1, Sample};
 use trms_core::sim::{TickRecord, TrajectoryRow};
 
-use trms_contract::run::segment_file as segment;
+use trms_contract::run::{segment_file as segment, LOST_TICKS_FILE as LOST_FILE};
 
 /// The first segment number with no files yet in `dir`.
 pub fn next_segment(dir: &Path) -> u32 {
@@ -80,6 +80,12 @@ pub struct Outputs {
     pub binlog_unwritten: u64,
     health: csv::Writer<Box<dyn Write>>,
     pub health_reports: u64,
+    lost: csv::Writer<Box<dyn Write>>,
+    /// The range of lost ticks still growing (first, last), written when it ends or at the
+    /// next flush.
+    lost_open: Option<(u64, u64)>,
+    /// Ticks lost so far (over all segments).
+    pub lost_ticks: u64,
     ilog: Option<IntervalLog>,
     quota: Rc<Cell<u64>>,
     /// When a write first failed in this segment.
@@ -133,6 +139,12 @@ impl Outputs {
             "deadline_misses",
             "missing",
         ]);
+        // What the trajectory lacks, said where: a reader (the soak, a user) can tell a loss
+        // the logger saw from one nobody saw. Written as it happens, so a killed logger's
+        // segment keeps what it knew.
+        let mut lost =
+            csv::Writer::from_writer(open_out(&dir.join(segment(LOST_FILE, seg)), &quota).0);
+        let _ = lost.write_record(["first_tick", "last_tick"]);
         let ilog_path = dir.join(segment("chain-intervals.hlog", seg));
         let ilog = IntervalLog::open(open_out(&ilog_path, &quota).0, rate_hz)
             .map_err(|e| eprintln!("warning: cannot write {}: {e}", ilog_path.display()))
@@ -149,6 +161,9 @@ impl Outputs {
             binlog_unwritten: 0,
             health,
             health_reports: 0,
+            lost,
+            lost_open: None,
+            lost_ticks: 0,
             ilog,
             quota,
             failed_at: (!traj_ok || !bin_ok).then_some(now),
@@ -175,6 +190,7 @@ impl Outputs {
                 "trajectory.csv",
                 "samples.bin",
                 "health.csv",
+                LOST_FILE,
                 "chain-intervals.hlog",
             ] {
                 let _ = std::fs::remove_file(dir.join(segment(name, seg)));
@@ -186,6 +202,8 @@ impl Outputs {
         new.rows_unwritten = self.rows_unwritten;
         new.binlog_unwritten = self.binlog_unwritten;
         new.health_reports = self.health_reports;
+        new.lost_open = self.lost_open.take();
+        new.lost_ticks = self.lost_ticks;
         *self = new;
     }
 
@@ -224,6 +242,19 @@ impl Outputs {
         self.rows_unwritten += u64::from(self.traj_failed);
     }
 
+    /// A tick that will never be a row: extends the open range or starts a new one.
+    pub fn lost(&mut self, k: u64) {
+        self.lost_ticks += 1;
+        match &mut self.lost_open {
+            Some((_, last)) if k == *last + 1 => *last = k,
+            open => {
+                if let Some((a, b)) = open.replace((k, k)) {
+                    let _ = self.lost.serialize((a, b));
+                }
+            }
+        }
+    }
+
     pub fn health(&mut self, h: &HealthV1) {
         self.health_reports += 1;
         let name = h.service().map_or("?", |s| s.name());
@@ -250,6 +281,10 @@ impl Outputs {
             self.failed();
         }
         let _ = self.health.flush();
+        if let Some(r) = self.lost_open.take() {
+            let _ = self.lost.serialize(r);
+        }
+        let _ = self.lost.flush();
     }
 }
 

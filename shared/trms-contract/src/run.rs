@@ -145,6 +145,10 @@ pub const PIDS_FILE: &str = "pids.json";
 /// (rewritten after each restart; how the monitor knows restarts from before it attached).
 pub type Restarts = BTreeMap<ServiceId, u32>;
 pub const RESTARTS_FILE: &str = "restarts.json";
+/// `lost-ticks.csv` (one per logger segment): inclusive ranges `first_tick,last_tick` of the
+/// ticks the logger could not assemble (a sample lost upstream or overwritten while it
+/// lagged); a range may be split in two where a flush fell.
+pub const LOST_TICKS_FILE: &str = "lost-ticks.csv";
 /// The run's own copy of its configuration, in the run directory.
 pub const STACK_FILE: &str = "stack.toml";
 

@@ -243,6 +243,35 @@ pub fn read_trajectory(out: &Path) -> anyhow::Result<(Vec<TrajectoryRow>, u32)> 
     Ok((rows, segments))
 }
 
+/// The ticks every logger segment said it lost (`lost-ticks.csv`, `lost-ticks.1.csv`, ...),
+/// as inclusive ranges. A killed logger may leave its last line cut short: only whole lines
+/// count.
+pub fn read_lost_ticks(out: &Path) -> anyhow::Result<Vec<(u64, u64)>> {
+    let mut ranges = Vec::new();
+    for n in 0.. {
+        let path = out.join(trms_contract::run::segment_file(
+            trms_contract::run::LOST_TICKS_FILE,
+            n,
+        ));
+        // Segments are numbered by the trajectory: a segment may lack this file (older logs).
+        if !out
+            .join(trms_contract::run::segment_file("trajectory.csv", n))
+            .exists()
+        {
+            break;
+        }
+        let Ok(text) = std::fs::read(&path) else {
+            continue;
+        };
+        let whole = text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
+        for r in csv::Reader::from_reader(&text[..whole]).deserialize() {
+            let (a, b): (u64, u64) = r.with_context(|| format!("{}", path.display()))?;
+            ranges.push((a, b));
+        }
+    }
+    Ok(ranges)
+}
+
 fn read_summary<S: ServiceSummary>(out: &Path, segment: u32) -> anyhow::Result<S> {
     summary::read(out, segment).with_context(|| {
         format!(

@@ -18,7 +18,7 @@ use schedule::FaultKind;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use trms_contract::run::RunSummary;
+use trms_contract::run::{EpisodeReport, RunSummary};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::{Episode, PlantSummary};
 use trms_contract::topic::ServiceId;
@@ -78,8 +78,13 @@ pub struct KindReport {
     pub episodes: usize,
     pub detection_ticks: P3,
     /// From the plant's exit from the safe state (the service back) to the error back inside
-    /// the band it held before the fault.
+    /// the band it held before the fault and staying there for a second (the fault report's
+    /// `settled`: the first return alone is 0 whenever the error had not left the band yet).
     pub recovery_s: P3,
+    /// Episodes whose error was not back in its band within the fault report's horizon.
+    pub not_recovered: usize,
+    /// Episodes whose settling the next episode cut short (not judged).
+    pub recovery_cut_by_next_episode: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -90,6 +95,9 @@ pub struct SoakReport {
     pub faults: BTreeMap<FaultKind, KindReport>,
     pub invalid_commands_applied: u64,
     pub unaccounted_ticks: u64,
+    /// Ticks the logger said it could not assemble (`lost-ticks.csv`): accounted for, since
+    /// the log says where it has a hole, but rows missing all the same.
+    pub logger_lost_ticks: u64,
     pub unfaulted_crashes: u64,
     pub leaks: sample::Growth,
     /// Safe-state episodes no fault explains (the VM's own stalls).
@@ -247,6 +255,7 @@ fn analyse(
     }));
     eps.sort_by_key(|e| e.last_valid_tick);
     let judged = crate::faults::report(&eps, rows, dt).per_episode;
+    let lost = crate::cmd::run::read_lost_ticks(&plan.out)?;
     let mut used = vec![false; judged.len()];
     let mut by_kind: BTreeMap<FaultKind, (KindReport, Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for f in &inj.injected {
@@ -261,15 +270,19 @@ fn analyse(
             _ => tick_of(f.at_ns, t0, period_ns),
         };
         let until = at + f.planned.duration_ms * 1_000_000 / period_ns + 400;
-        let hit = judged.iter().enumerate().position(|(i, j)| {
-            !used[i] && j.last_valid_tick + 5 >= at && j.last_valid_tick <= until
-        });
+        let hit = judged
+            .iter()
+            .enumerate()
+            .position(|(i, j)| !used[i] && explains(j, at, until));
         if let Some(i) = hit {
             used[i] = true;
+            let j = &judged[i];
             e.0.episodes += 1;
-            e.1.push(judged[i].detection_ticks as f64);
-            if let Some(r) = judged[i].recovery_s {
-                e.2.push(r);
+            e.1.push(j.detection_ticks as f64);
+            match j.settled_s {
+                Some(r) => e.2.push(r),
+                None if j.settling_cut_by_next_episode => e.0.recovery_cut_by_next_episode += 1,
+                None => e.0.not_recovered += 1,
             }
         }
     }
@@ -292,7 +305,8 @@ fn analyse(
         rate_per_min: a.rate,
         faults,
         invalid_commands_applied: plant.gate.invalid_applied,
-        unaccounted_ticks: unaccounted(rows, &plant, &inj.injected, t0, period_ns),
+        unaccounted_ticks: unaccounted(rows, &plant, &lost, &inj.injected, t0, period_ns),
+        logger_lost_ticks: lost.iter().map(|(a, b)| b + 1 - a).sum(),
         unfaulted_crashes: unfaulted(inj),
         leaks: inj.sampler.growth(),
         unexplained_episodes: used.iter().filter(|u| !**u).count(),
@@ -301,6 +315,19 @@ fn analyse(
         restarts: summary.faults.restarts.clone(),
         run_dir: plan.out.clone(),
     })
+}
+
+/// Whether a fault at tick `at` that lasts until `until` explains the episode. A plant's
+/// restart resumes from its checkpoint, up to a second before the kill: its outage began
+/// before the fault, so it is matched by overlap; any other episode begins after the fault.
+fn explains(j: &EpisodeReport, at: u64, until: u64) -> bool {
+    if j.last_valid_tick > until {
+        return false;
+    }
+    match j.cause {
+        SafeCause::Restart => j.exit_tick.is_none_or(|x| x + 5 >= at),
+        _ => j.last_valid_tick + 5 >= at,
+    }
 }
 
 /// Restarts of a service no fault of the schedule hit in the 15 s before.
@@ -321,10 +348,12 @@ fn unfaulted(inj: &Injector) -> u64 {
 
 /// Ticks the plant ran that no trajectory segment holds, outside the faults that lose rows
 /// by design (a stage or the logger down, a failed sensor read, a full disk), outside the
-/// plant's own outages and outside its safe-state episodes (ticks it counted as missing).
+/// plant's own outages, outside its safe-state episodes (ticks it counted as missing) and
+/// outside the ranges the logger said it lost.
 fn unaccounted(
     rows: &[TrajectoryRow],
     plant: &PlantSummary,
+    lost: &[(u64, u64)],
     injected: &[Injected],
     t0: u64,
     period_ns: u64,
@@ -343,6 +372,7 @@ fn unaccounted(
             e.exit_tick.unwrap_or(last).max(e.entry_tick),
         )
     }));
+    windows.extend_from_slice(lost);
     for f in injected.iter().filter(|f| f.error.is_none()) {
         use FaultKind::*;
         let at = tick_of(f.at_ns, t0, period_ns);
@@ -372,7 +402,7 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "# Soak: {:.0} s, seed {}, {} faults a minute\n\n{} faults injected, {} cycles; restarts {:?}.\n\n| fault | count | episodes | detection p50 / p99 / max [ticks] | recovery p50 / p99 / max [s] |\n|---|---|---|---|---|",
+        "# Soak: {:.0} s, seed {}, {} faults a minute\n\n{} faults injected, {} cycles; restarts {:?}.\n\n| fault | count | episodes | detection p50 / p99 / max [ticks] | recovery p50 / p99 / max [s] | not recovered / cut short |\n|---|---|---|---|---|---|",
         r.duration_s,
         r.seed,
         r.rate_per_min,
@@ -384,7 +414,7 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
     for (k, v) in &r.faults {
         let _ = writeln!(
             s,
-            "| {} | {}{} | {} | {} / {} / {} | {} / {} / {} |",
+            "| {} | {}{} | {} | {} / {} / {} | {} / {} / {} | {} / {} |",
             k.name(),
             v.count,
             if v.not_injected > 0 {
@@ -398,14 +428,21 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
             f(v.detection_ticks.max),
             f(v.recovery_s.p50),
             f(v.recovery_s.p99),
-            f(v.recovery_s.max)
+            f(v.recovery_s.max),
+            v.not_recovered,
+            v.recovery_cut_by_next_episode
         );
     }
     let _ = writeln!(
         s,
-        "\nInvariants: invalid commands applied {}, unaccounted ticks {}, crashes of unfaulted services {}, episodes no fault explains {}; growth over the run (worst service): descriptors {:+}, RSS {:+} kB, shared-memory entries {:+}.",
+        "\nRecovery: from the plant's exit from the safe state to the error back inside its pre-fault band and staying there for a second; not recovered: not so within 30 s; cut short: the next episode came first."
+    );
+    let _ = writeln!(
+        s,
+        "\nInvariants: invalid commands applied {}, unaccounted ticks {} (besides {} the logger said it lost), crashes of unfaulted services {}, episodes no fault explains {}; growth over the run (worst service): descriptors {:+}, RSS {:+} kB, shared-memory entries {:+}.",
         r.invalid_commands_applied,
         r.unaccounted_ticks,
+        r.logger_lost_ticks,
         r.unfaulted_crashes,
         r.unexplained_episodes,
         r.leaks.fds,
@@ -427,6 +464,7 @@ mod tests {
             faults: BTreeMap::new(),
             invalid_commands_applied: 0,
             unaccounted_ticks: 0,
+            logger_lost_ticks: 0,
             unfaulted_crashes: 0,
             leaks: sample::Growth::default(),
             unexplained_episodes: 3,
@@ -435,6 +473,47 @@ mod tests {
             restarts: BTreeMap::new(),
             run_dir: PathBuf::from("runs/x"),
         }
+    }
+
+    fn episode(cause: SafeCause, last_valid_tick: u64, exit_tick: u64) -> EpisodeReport {
+        EpisodeReport {
+            cause,
+            entry_tick: last_valid_tick + 3,
+            last_valid_tick,
+            detection_ticks: 3,
+            exit_tick: Some(exit_tick),
+            band_rad: 0.03,
+            band_from_tick: 0,
+            worst_error_rad: 0.1,
+            recovery_s: None,
+            settled_s: None,
+            settling_cut_by_next_episode: false,
+        }
+    }
+
+    #[test]
+    fn a_plant_restart_from_an_older_checkpoint_is_the_kill_s_episode() {
+        // Killed at tick 10 500, resumed from the checkpoint of tick 10 000 at 10 700.
+        let restart = episode(SafeCause::Restart, 10_000, 10_700);
+        assert!(explains(&restart, 10_500, 10_900));
+        // An episode of missed commands that began before the fault is not its doing.
+        assert!(!explains(
+            &episode(SafeCause::Commands, 10_000, 10_700),
+            10_500,
+            10_900
+        ));
+        assert!(explains(
+            &episode(SafeCause::Commands, 10_502, 10_600),
+            10_500,
+            10_900
+        ));
+        // Nor is a restart that was over before the fault, or one that began after its window.
+        assert!(!explains(
+            &episode(SafeCause::Restart, 9_000, 9_400),
+            10_500,
+            10_900
+        ));
+        assert!(!explains(&restart, 9_000, 9_900));
     }
 
     #[test]
