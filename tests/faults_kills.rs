@@ -14,14 +14,18 @@
 
 use std::path::Path;
 use std::time::Duration;
-use trms_system_tests::{finish_run as finish, inject, serial, start_run, Scratch};
+use trms_contract::summary::LoggerSummary;
+use trms_core::gate::SafeCause;
+use trms_system_tests::{
+    finish_run as finish, inject, restarts, serial, service_summary, start_run, Scratch, ServiceId,
+};
 
-fn json(p: &Path) -> serde_json::Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
-    )
-    .unwrap()
-}
+const STAGES: [ServiceId; 4] = [
+    ServiceId::Plant,
+    ServiceId::Observer,
+    ServiceId::Controller,
+    ServiceId::Logger,
+];
 
 /// The seqs of every trajectory segment (trajectory.csv, trajectory.1.csv, ...), per segment.
 fn segments(run: &Path) -> Vec<Vec<u64>> {
@@ -76,22 +80,17 @@ fn ten_plant_kills_resume_the_run() {
         inject(&run, &["kill", "plant"]);
     }
     let s = finish(g);
-    let f = &s["faults"];
-    assert_eq!(f["restarts"]["plant"], 10, "{f}");
-    for svc in ["observer", "controller", "logger"] {
-        assert_eq!(f["restarts"][svc], 0, "{svc} crashed: {f}");
+    let f = &s.faults;
+    assert_eq!(restarts(&s, ServiceId::Plant), 10, "{f:?}");
+    for svc in &STAGES[1..] {
+        assert_eq!(restarts(&s, *svc), 0, "{svc} crashed: {f:?}");
     }
-    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
-    let resumes = f["plant_resumes"].as_array().expect("plant_resumes");
-    assert_eq!(resumes.len(), 10, "{f}");
-    let windows: Vec<(u64, u64)> = resumes
+    assert_eq!(f.invalid_commands_applied, 0, "{f:?}");
+    assert_eq!(f.plant_resumes.len(), 10, "{f:?}");
+    let windows: Vec<(u64, u64)> = f
+        .plant_resumes
         .iter()
-        .map(|r| {
-            (
-                r["from_tick"].as_u64().unwrap(),
-                r["at_tick"].as_u64().unwrap(),
-            )
-        })
+        .map(|r| (r.from_tick, r.at_tick))
         .collect();
     for w in windows.windows(2) {
         assert!(w[0].1 <= w[1].0, "resumes out of order: {windows:?}");
@@ -109,11 +108,9 @@ fn ten_plant_kills_resume_the_run() {
         16_000,
         "the run did not reach its end"
     );
-    let logger = json(&run.join("logger.json"));
-    let rows = logger["rows"].as_u64().unwrap();
-    let incomplete = logger["incomplete_ticks"].as_u64().unwrap();
-    assert_eq!(rows as usize, seqs.len());
-    assert_eq!(rows + incomplete, 16_001, "{logger}");
+    let logger: LoggerSummary = service_summary(&run);
+    assert_eq!(logger.rows as usize, seqs.len());
+    assert_eq!(logger.rows + logger.incomplete_ticks, 16_001, "{logger:?}");
     // The missing ticks are the outages (plus at most a couple at each restart's edge).
     let mut outside = 0;
     let mut prev = None;
@@ -147,27 +144,23 @@ fn ten_observer_and_ten_logger_kills() {
         );
     }
     let s = finish(g);
-    let f = &s["faults"];
-    assert_eq!(f["restarts"]["observer"], 10, "{f}");
-    assert_eq!(f["restarts"]["logger"], 10, "{f}");
-    assert_eq!(f["restarts"]["controller"], 0, "{f}");
-    assert_eq!(f["restarts"]["plant"], 0, "{f}");
-    assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
-    assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
-    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    let f = &s.faults;
+    assert_eq!(restarts(&s, ServiceId::Observer), 10, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Logger), 10, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Controller), 0, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Plant), 0, "{f:?}");
+    assert!(f.safe_state_entries >= 10, "{f:?}");
+    assert!(f.max_detection_ticks <= 3, "{f:?}");
+    assert_eq!(f.invalid_commands_applied, 0, "{f:?}");
     // Eleven segments (one per logger life). Every tick of the run is in a segment, or
     // missing inside one only while the observer was dead (its safe-state episodes), or
     // between segments: the logger's outage, one gap per logger kill.
     let segs = segments(&run);
     assert_eq!(segs.len(), 11, "one segment per logger life");
-    let episodes: Vec<(u64, u64)> = f["per_episode"]
-        .as_array()
-        .unwrap()
+    let episodes: Vec<(u64, u64)> = f
+        .per_episode
         .iter()
-        .map(|e| {
-            let a = e["last_valid_tick"].as_u64().unwrap();
-            (a, e["exit_tick"].as_u64().unwrap_or(u64::MAX))
-        })
+        .map(|e| (e.last_valid_tick, e.exit_tick.unwrap_or(u64::MAX)))
         .collect();
     let mut unexplained = Vec::new();
     for seg in &segs {
@@ -190,8 +183,7 @@ fn ten_observer_and_ten_logger_kills() {
         // mean something hung.
         assert!(next > end + 1 && next < end + 3000, "outage {end}..{next}");
     }
-    let cycles = s["cycles"].as_u64().unwrap();
-    assert_eq!(cycles, 25_001);
+    assert_eq!(s.cycles, 25_001);
     assert_eq!(*segs.last().unwrap().last().unwrap(), 25_000);
 }
 
@@ -206,32 +198,27 @@ fn a_logger_on_a_full_disk_never_affects_the_loop() {
     std::fs::write(&cfg, "[stack]\nlog_quota_mb = 0.2\n").unwrap();
     let g = start_run(&run, "sine", "5", Some(&cfg));
     let s = finish(g);
-    let f = &s["faults"];
-    for svc in ["plant", "observer", "controller", "logger"] {
-        assert_eq!(f["restarts"][svc], 0, "{svc} died: {f}");
+    let f = &s.faults;
+    for svc in STAGES {
+        assert_eq!(restarts(&s, svc), 0, "{svc} died: {f:?}");
     }
-    assert_eq!(s["cycles"], 5001);
-    assert_eq!(f["invalid_commands_applied"], 0);
+    assert_eq!(s.cycles, 5001);
+    assert_eq!(f.invalid_commands_applied, 0);
     // The plant never waits for the logger: a loop held up by the disk would miss most of the
     // ~4,000 ticks after the disk filled; this VM's own stalls cost some (measured 0-10 in
     // quiet minutes, 238 once on a clean-clone CI run), so the bound is 10 % of the ticks.
-    let missing = s["plant"]["missing_commands"].as_u64().unwrap();
+    let missing = s.plant.missing_commands;
     assert!(
         missing < 500,
         "{missing} commands missing: the loop noticed the disk"
     );
-    let l = &s["logger"];
-    let written = l["received"].as_u64().unwrap();
-    let unwritten = l["rows_unwritten"].as_u64().unwrap();
-    assert!(written > 100 && unwritten > 3000, "{l}");
+    let l = &s.logger;
+    let unwritten = l.rows_unwritten.expect("the logger's summary");
+    assert!(l.received > 100 && unwritten > 3000, "{l:?}");
     // Every tick assembled is either written or counted as unwritten.
-    let lj = json(&run.join("logger.json"));
-    assert_eq!(
-        lj["rows"].as_u64().unwrap() + lj["incomplete_ticks"].as_u64().unwrap(),
-        5001,
-        "{lj}"
-    );
-    assert!(lj["binlog_unwritten"].as_u64().unwrap() > 0, "{lj}");
+    let lj: LoggerSummary = service_summary(&run);
+    assert_eq!(lj.rows + lj.incomplete_ticks, 5001, "{lj:?}");
+    assert!(lj.binlog_unwritten > 0, "{lj:?}");
 }
 
 #[test]
@@ -248,42 +235,32 @@ fn failed_sensor_reads_and_actuator_writes_put_the_plant_in_its_safe_state_at_on
     .unwrap();
     let g = start_run(&run, "stabilize-loe", "6", Some(&cfg));
     let s = finish(g);
-    let f = &s["faults"];
-    assert_eq!(f["io_read_failures"], 300, "{f}");
-    assert_eq!(f["io_write_failures"], 100, "{f}");
-    assert_eq!(f["invalid_commands_applied"], 0);
-    for svc in ["plant", "observer", "controller", "logger"] {
-        assert_eq!(f["restarts"][svc], 0, "{svc} died: {f}");
+    let f = &s.faults;
+    assert_eq!(f.io_read_failures, 300, "{f:?}");
+    assert_eq!(f.io_write_failures, 100, "{f:?}");
+    assert_eq!(f.invalid_commands_applied, 0);
+    for svc in STAGES {
+        assert_eq!(restarts(&s, svc), 0, "{svc} died: {f:?}");
     }
-    let eps = f["per_episode"].as_array().unwrap();
-    let find = |cause: &str| {
-        eps.iter()
-            .find(|e| e["cause"] == cause)
-            .unwrap_or_else(|| panic!("no {cause} episode: {eps:?}"))
+    let find = |cause: SafeCause| {
+        f.per_episode
+            .iter()
+            .find(|e| e.cause == cause)
+            .unwrap_or_else(|| panic!("no {cause:?} episode: {:?}", f.per_episode))
     };
     // Entered in the very tick of the first failure; left only after the failures ended,
     // when fresh commands came again.
-    let r = find("sensor read");
-    assert_eq!(r["entry_tick"], 2000, "{r}");
-    assert!(
-        r["exit_tick"]
-            .as_u64()
-            .is_some_and(|x| x > 2300 && x < 2400),
-        "{r}"
-    );
-    let w = find("actuator write");
-    assert_eq!(w["entry_tick"], 3500, "{w}");
-    assert!(
-        w["exit_tick"]
-            .as_u64()
-            .is_some_and(|x| x > 3600 && x < 3700),
-        "{w}"
-    );
+    let r = find(SafeCause::SensorRead);
+    assert_eq!(r.entry_tick, 2000, "{r:?}");
+    assert!(r.exit_tick.is_some_and(|x| x > 2300 && x < 2400), "{r:?}");
+    let w = find(SafeCause::ActuatorWrite);
+    assert_eq!(w.entry_tick, 3500, "{w:?}");
+    assert!(w.exit_tick.is_some_and(|x| x > 3600 && x < 3700), "{w:?}");
     // No measurement exists for a failed read: the logger has none of those ticks.
     let seqs = &segments(&run)[0];
     assert!(
         !seqs.iter().any(|k| (2000..2300).contains(k)),
         "rows for unread ticks"
     );
-    assert_eq!(s["cycles"], 6001);
+    assert_eq!(s.cycles, 6001);
 }

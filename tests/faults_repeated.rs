@@ -10,7 +10,9 @@
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, finish_run as finish, inject, serial, start_run, Scratch};
+use trms_system_tests::{
+    bin, finish_run as finish, inject, restarts, serial, start_run, Scratch, ServiceId,
+};
 
 #[test]
 fn ten_controller_kills() {
@@ -27,32 +29,32 @@ fn ten_controller_kills() {
         inject(&r, &["kill", "controller"]);
     }
     let s = finish(c);
-    let f = &s["faults"];
-    assert_eq!(f["restarts"]["controller"], 10, "{f}");
-    assert_eq!(f["restarts"]["observer"], 0, "{f}");
-    assert_eq!(f["restarts"]["logger"], 0, "{f}");
-    assert!(f["safe_state_entries"].as_u64().unwrap() >= 10, "{f}");
-    assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
-    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    let f = &s.faults;
+    assert_eq!(restarts(&s, ServiceId::Controller), 10, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Observer), 0, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Logger), 0, "{f:?}");
+    assert!(f.safe_state_entries >= 10, "{f:?}");
+    assert!(f.max_detection_ticks <= 3, "{f:?}");
+    assert_eq!(f.invalid_commands_applied, 0, "{f:?}");
     // Tracking resumed within 1 s of each restart (error back inside the band it held before
     // the kill), for every kill after the initial transient (the beam rises from pitch -0.5
     // to level in the first ~4 s; a kill during that climb has no steady band to return to).
-    let eps = f["per_episode"].as_array().expect("per_episode");
+    let eps = &f.per_episode;
     let mut judged = 0;
     for e in eps {
-        if e["last_valid_tick"].as_u64().unwrap() < 5_000 {
+        if e.last_valid_tick < 5_000 {
             continue;
         }
         judged += 1;
-        let r = e["recovery_s"].as_f64();
-        assert!(r.is_some_and(|r| r <= 1.0), "recovery {r:?} after {e}");
+        let r = e.recovery_s;
+        assert!(r.is_some_and(|r| r <= 1.0), "recovery {r:?} after {e:?}");
         // Back and staying back for a second: within 1 s in ~97 % of kills here, up to 1.85 s
         // measured (the beam sags while the main rotor, lag 1.43 s, spins back up near hover);
         // a regression guard at 3 s. Null: the next episode came first.
-        let settled = e["settled_s"].as_f64();
+        let settled = e.settled_s;
         assert!(
             settled.is_none_or(|s| s <= 3.0),
-            "settled {settled:?} after {e}"
+            "settled {settled:?} after {e:?}"
         );
     }
     assert!(judged >= 9, "{eps:?}");
@@ -74,12 +76,16 @@ fn cpu_hog_on_both_cores() {
     std::thread::sleep(Duration::from_millis(2000));
     inject(&r, &["hog", "--cpus", "2", "--for", "2000"]);
     let s = finish(c);
-    let f = &s["faults"];
-    for svc in ["observer", "controller", "logger"] {
-        assert_eq!(f["restarts"][svc], 0, "{svc} crashed under load: {f}");
+    let f = &s.faults;
+    for svc in [
+        ServiceId::Observer,
+        ServiceId::Controller,
+        ServiceId::Logger,
+    ] {
+        assert_eq!(restarts(&s, svc), 0, "{svc} crashed under load: {f:?}");
     }
-    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
-    assert_eq!(s["cycles"], 6001);
+    assert_eq!(f.invalid_commands_applied, 0, "{f:?}");
+    assert_eq!(s.cycles, 6001);
 }
 
 #[test]

@@ -12,8 +12,10 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use trms_contract::summary::BridgeSummary;
 use trms_system_tests::{
-    bin, finish_run, inject, run_prefix, serial, shm_entries, start_run, trms, Scratch,
+    bin, finish_run, inject, restarts, run_prefix, serial, service_summary, shm_entries, start_run,
+    trms, RunSummary, Scratch, ServiceId,
 };
 
 fn text(o: &std::process::Output) -> (String, String) {
@@ -70,19 +72,21 @@ fn bridge_config(dir: &Scratch, port: u16) -> std::path::PathBuf {
 /// segment), and no bad duty reached the rotors. Missing commands are printed, not judged:
 /// on this shared 2-core machine other users' load causes them with or without a monitor
 /// (docs/monitor.md has the measured comparison).
-fn assert_loop_untouched(s: &serde_json::Value, cycles: u64) {
-    assert_eq!(s["cycles"], cycles, "{s}");
-    for svc in ["plant", "observer", "controller", "logger"] {
-        assert_eq!(s["faults"]["restarts"][svc], 0, "{svc}: {s}");
+fn assert_loop_untouched(s: &RunSummary, cycles: u64) {
+    assert_eq!(s.cycles, cycles, "{s:?}");
+    for svc in [
+        ServiceId::Plant,
+        ServiceId::Observer,
+        ServiceId::Controller,
+        ServiceId::Logger,
+    ] {
+        assert_eq!(restarts(s, svc), 0, "{svc}: {s:?}");
     }
-    assert_eq!(s["logger"]["segments"], 1, "{s}");
-    assert_eq!(s["faults"]["invalid_commands_applied"], 0, "{s}");
+    assert_eq!(s.logger.segments, 1, "{s:?}");
+    assert_eq!(s.faults.invalid_commands_applied, 0, "{s:?}");
     println!(
         "loop: {} cycles, {} missing commands, {} safe-state entries, e2e p99 {} us",
-        s["cycles"],
-        s["plant"]["missing_commands"],
-        s["plant"]["safe_state_entries"],
-        s["latency_us"]["e2e"]["p99"]
+        s.cycles, s.plant.missing_commands, s.plant.safe_state_entries, s.latency_us.e2e.p99
     );
 }
 
@@ -321,10 +325,9 @@ fn the_bridge_serves_a_remote_monitor_over_loopback_and_comes_back_after_a_kill(
     let prefix = run_prefix(&run);
     let s = finish_run(g);
     assert_loop_untouched(&s, 12_001);
-    assert_eq!(s["faults"]["restarts"]["bridge"], 1, "{s}");
-    let b: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("bridge.json")).unwrap()).unwrap();
-    assert!(b["published"].as_u64().unwrap() > 100, "{b}");
+    assert_eq!(restarts(&s, ServiceId::Bridge), 1, "{s:?}");
+    let b: BridgeSummary = service_summary(&run);
+    assert!(b.published > 100, "{b:?}");
     assert_clean(&run, &prefix);
     // Nothing there any more: one line, exit 1.
     let o = trms(&["monitor", "--zenoh", &ep, "--once", "--json"]);
@@ -407,21 +410,18 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     );
     let last = lines.last().unwrap();
     let s = finish_run(g);
-    assert!(
-        s["plant"]["safe_state_entries"].as_u64().unwrap() >= 1,
-        "{s}"
-    );
+    assert!(s.plant.safe_state_entries >= 1, "{s:?}");
     // Within what the monitor saw (its first tick to well before its last), its episodes
     // enter the safe state at the very ticks the plant's gate did.
     let (from, to) = (
         lines[0]["tick"].as_u64().unwrap() + 10,
         last["tick"].as_u64().unwrap().saturating_sub(100),
     );
-    let plant: Vec<u64> = s["faults"]["per_episode"]
-        .as_array()
-        .unwrap()
+    let plant: Vec<u64> = s
+        .faults
+        .per_episode
         .iter()
-        .map(|e| e["entry_tick"].as_u64().unwrap())
+        .map(|e| e.entry_tick)
         .filter(|t| (from..to).contains(t))
         .collect();
     // Every episode any snapshot showed (a snapshot carries the latest 16), latest state.
@@ -437,7 +437,11 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
         .map(|e| e["safe_tick"].as_u64().unwrap())
         .filter(|t| (from..to).contains(t))
         .collect();
-    assert!(!plant.is_empty(), "no plant episode in {from}..{to}: {s}");
+    assert!(
+        !plant.is_empty(),
+        "no plant episode in {from}..{to}: {:?}",
+        s.faults.per_episode
+    );
     assert_eq!(seen, plant, "monitor vs plant entry ticks in {from}..{to}");
     // The controller's stop is the longest: its commands were missing.
     let longest = eps

@@ -9,7 +9,6 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-use trms_contract::run::RunSummary;
 use trms_system_tests::{
     bin, finish_run, run_prefix, serial, shm_entries, start_run, trms, Scratch,
 };
@@ -140,7 +139,7 @@ fn another_user_can_neither_watch_nor_command_nor_signal_the_stack() {
         let o = as_nobody(&t, &["inject", "stop", svc, "--for", "500", "--run", run_s]);
         one_line_refusal(&format!("stop {svc}"), &o, "EPERM");
     }
-    let s: RunSummary = serde_json::from_value(finish_run(g)).expect("the run's summary");
+    let s = finish_run(g);
     // Nothing of nobody's reached the plant: none of their 400 NaN and out-of-range commands
     // (each would count as invalid), not their 200 stale ones (the plant's own controller,
     // late on a loaded machine, may add a few stale ones of its own: far fewer), no restart.

@@ -3,7 +3,9 @@
 //! what-if with its CSV and plot; bad or damaged logs are refused or counted, never a panic.
 
 use std::time::Duration;
-use trms_system_tests::{finish_run, inject, serial, start_run, trms, Scratch};
+use trms_system_tests::{
+    finish_run, inject, restarts, serial, start_run, trms, Scratch, ServiceId,
+};
 
 fn json(o: &std::process::Output) -> serde_json::Value {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -24,7 +26,7 @@ fn a_run_with_faults_replays_bit_for_bit_and_a_what_if_differs() {
     inject(&run, &["kill", "observer"]);
     inject(&run, &["rogue-command", "nan", "--count", "30"]);
     let s = finish_run(g);
-    assert_eq!(s["faults"]["restarts"]["controller"], 1, "{s}");
+    assert_eq!(restarts(&s, ServiceId::Controller), 1, "{s:?}");
     let r = json(&trms(&["replay", run.to_str().unwrap(), "--json"]));
     assert_eq!(r["identical"], true, "{r}");
     assert_eq!(r["first_divergence"], serde_json::Value::Null, "{r}");

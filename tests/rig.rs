@@ -15,6 +15,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
+use trms_core::gate::SafeCause;
 use trms_system_tests::{bin, finish_run, serial, shm_entries, start_run, trms, Scratch};
 
 /// The stand-in comedilib, built next to this test's executable (a dev-dependency).
@@ -208,35 +209,31 @@ fn failing_reads_and_writes_put_the_running_plant_in_its_safe_state_and_the_roto
     );
     let cfg = comedi_config(&dir, &fake_lib(), &dev, "");
     let s = finish_run(start_run(&dir.path("run"), "stabilize", "3", Some(&cfg)));
-    let f = &s["faults"];
-    assert_eq!(f["io_read_failures"], 300, "{f}");
-    assert_eq!(f["io_write_failures"], 100, "{f}");
-    assert_eq!(f["invalid_commands_applied"], 0);
-    let eps = f["per_episode"].as_array().unwrap();
+    let f = &s.faults;
+    assert_eq!(f.io_read_failures, 300, "{f:?}");
+    assert_eq!(f.io_write_failures, 100, "{f:?}");
+    assert_eq!(f.invalid_commands_applied, 0);
+    let eps = &f.per_episode;
     // The safe state from the first failing tick until the I/O works again. On a loaded
     // 2-core machine the plant may already be in it for late commands (3 in a row) when the
     // I/O fails: then that episode holds instead, entered at most 3 ticks before.
-    let safe_over = |cause: &str, from: u64, until: u64| {
+    let safe_over = |cause: SafeCause, from: u64, until: u64| {
         let e = eps
             .iter()
-            .find(|e| {
-                let entry = e["entry_tick"].as_u64().unwrap();
-                entry <= from && e["exit_tick"].as_u64().is_none_or(|x| x > from)
-            })
+            .find(|e| e.entry_tick <= from && e.exit_tick.is_none_or(|x| x > from))
             .unwrap_or_else(|| panic!("not safe at tick {from}: {eps:?}"));
-        let entry = e["entry_tick"].as_u64().unwrap();
         assert!(
-            (e["cause"] == cause && entry == from)
-                || (e["cause"] == "commands" && entry + 3 >= from),
-            "{e}"
+            (e.cause == cause && e.entry_tick == from)
+                || (e.cause == SafeCause::Commands && e.entry_tick + 3 >= from),
+            "{e:?}"
         );
         assert!(
-            e["exit_tick"].as_u64().is_none_or(|x| x > until),
-            "left too early: {e}"
+            e.exit_tick.is_none_or(|x| x > until),
+            "left too early: {e:?}"
         );
     };
-    safe_over("sensor read", 1000, 1300);
-    safe_over("actuator write", 2000, 2100);
+    safe_over(SafeCause::SensorRead, 1000, 1300);
+    safe_over(SafeCause::ActuatorWrite, 2000, 2100);
     let w = writes(&log);
     let main: Vec<u32> = w
         .iter()
@@ -282,7 +279,7 @@ fn sigterm_to_the_plant_sets_the_rotors_to_zero() {
     )
     .unwrap();
     let s = finish_run(g);
-    assert!(s["cycles"].as_u64().unwrap() < 30_000, "stopped early: {s}");
+    assert!(s.cycles < 30_000, "stopped early: {s:?}");
     let w = writes(&log);
     assert_eq!(last_write(&w, 1, 0), Some(ZERO), "main rotor");
     assert_eq!(last_write(&w, 1, 1), Some(ZERO), "tail rotor");

@@ -4,8 +4,10 @@
 //! (`target/<profile>/`), so the README's test command builds them first
 //! (`cargo build --release --workspace --bins && cargo test --release --workspace`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+pub use trms_contract::run::RunSummary;
+pub use trms_contract::topic::ServiceId;
 
 /// Path of a workspace binary built in the same profile as this test.
 pub fn bin(name: &str) -> PathBuf {
@@ -180,16 +182,31 @@ pub fn inject(run_dir: &std::path::Path, args: &[&str]) {
     );
 }
 
-/// Waits for a run started by [`start_run`] and returns its JSON summary; the run must
-/// succeed.
-pub fn finish_run(g: Guard) -> serde_json::Value {
+/// Waits for a run started by [`start_run`] and returns its summary, typed (a field renamed
+/// in the contract is a compile error here, not a silent 0); the run must succeed.
+pub fn finish_run(g: Guard) -> RunSummary {
     let out = g.finish();
     assert!(
         out.status.success(),
         "the run failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("run summary JSON")
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "the run's summary: {e}: {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
+
+/// A service's summary from a run directory (segment 0), typed.
+pub fn service_summary<S: trms_contract::summary::ServiceSummary>(run_dir: &Path) -> S {
+    trms_contract::summary::read(run_dir, 0).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The restarts of `svc` in a run (0 when it never restarted).
+pub fn restarts(s: &RunSummary, svc: ServiceId) -> u32 {
+    s.faults.restarts.get(&svc).copied().unwrap_or(0)
 }
 
 /// One stack at a time within a test binary: these runs judge timing-sensitive outcomes

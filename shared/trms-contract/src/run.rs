@@ -20,8 +20,12 @@ pub struct RunSummary {
     pub cycles_per_s: f64,
     /// Commands that reached the plant later than the e2e budget.
     pub deadline_misses: u64,
+    /// NaN where it cannot be known (a rig has no true angle): `null` in JSON.
+    #[serde(deserialize_with = "nan_as_null")]
     pub error_index: Axes<f64>,
+    #[serde(deserialize_with = "nan_as_null")]
     pub control_index: Axes<f64>,
+    #[serde(deserialize_with = "nan_as_null")]
     pub chattering: Axes<f64>,
     pub latency_us: RunLatency,
     pub plant: PlantBrief,
@@ -31,6 +35,16 @@ pub struct RunSummary {
     pub fifo_priority: Option<u8>,
     pub wall_s: f64,
     pub run_dir: PathBuf,
+}
+
+/// serde_json writes a non-finite number as `null`; reading the summary back must give NaN
+/// again, not refuse the file.
+fn nan_as_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Axes<f64>, D::Error> {
+    let a = Axes::<Option<f64>>::deserialize(d)?;
+    Ok(Axes {
+        h: a.h.unwrap_or(f64::NAN),
+        v: a.v.unwrap_or(f64::NAN),
+    })
 }
 
 /// Every stage's latency, measured from the tick's schedule where it is a deadline.
@@ -163,6 +177,25 @@ pub fn segment_file(name: &str, segment: u32) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_index_that_cannot_be_known_reads_back_as_nan() {
+        #[derive(serde::Serialize, serde::Deserialize)]
+        struct S {
+            #[serde(deserialize_with = "super::nan_as_null")]
+            i: trms_core::Axes<f64>,
+        }
+        let text = serde_json::to_string(&S {
+            i: trms_core::Axes {
+                h: f64::NAN,
+                v: 0.5,
+            },
+        })
+        .unwrap();
+        assert_eq!(text, r#"{"i":{"h":null,"v":0.5}}"#);
+        let back: S = serde_json::from_str(&text).unwrap();
+        assert!(back.i.h.is_nan() && back.i.v == 0.5);
+    }
+
     #[test]
     fn segments_are_numbered_before_the_extension() {
         assert_eq!(super::segment_file("trajectory.csv", 0), "trajectory.csv");
