@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::time::Duration;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Stamp, Start};
 use trms_contract::summary::ObserverSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::Axes;
@@ -54,13 +54,19 @@ fn run() -> i32 {
     );
     let mut without_cmd = 0u64;
     let mut last_cmd: Option<CommandV2> = None;
-    // The first sample of this process starts the observer afresh, as a gap does.
-    let mut fresh = true;
+    // The first sample of this process starts the observer afresh; a gap restarts it.
+    let mut last_k: Option<u64> = None;
     let code = svc.run(|m, after_gap, health| {
-        if after_gap {
-            obs.restart();
-        }
-        let restarted = std::mem::take(&mut fresh) || after_gap;
+        let k = m.stamp.seq;
+        let start = match last_k {
+            None => Start::NewProcess,
+            Some(l) if after_gap => {
+                obs.restart_after_gap(k.saturating_sub(l + 1));
+                Start::AfterGap
+            }
+            Some(_) => Start::Continuing,
+        };
+        last_k = Some(k);
         while let Ok(Some(c)) = cmds.try_receive() {
             if let Msg::Whole(c) = c {
                 if last_cmd.is_none_or(|l| c.stamp.seq > l.stamp.seq) {
@@ -68,7 +74,6 @@ fn run() -> i32 {
                 }
             }
         }
-        let k = m.stamp.seq;
         let prev = last_cmd
             .filter(|c| k > 0 && c.stamp.seq == k - 1)
             .map(|c| Axes::new(c.delta1[0], c.delta1[1]));
@@ -86,7 +91,7 @@ fn run() -> i32 {
             deadline_misses: compute.deadline_misses,
             missing: without_cmd,
         });
-        EstimateV2::new(Stamp::default(), &e, dt, levant_ns, prev, restarted)
+        EstimateV2::new(Stamp::default(), &e, dt, levant_ns, prev, start)
     });
     let s = ObserverSummary {
         stage: svc.report(),

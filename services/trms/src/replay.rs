@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use trms_contract::binlog::{self, Frame, LogError, ReadReport};
 use trms_contract::run::segment_file;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Start};
 use trms_core::control::Controller;
 use trms_core::observer::{Estimate, Observer};
 use trms_core::Axes;
@@ -185,16 +185,26 @@ pub fn replay(
     let mut obs_known = true;
     let mut prev_cmd: Option<trms_core::control::Command> = None;
     let mut prev_seq: Option<u64> = None;
+    let mut prev_est: Option<u64> = None;
     for (&k, rec_e) in &log.est {
+        // The observer's last step was on the previous estimate the log holds.
+        let last_est = prev_est.replace(k);
         let Some(m) = log.meas.get(&k) else {
             // The observer stepped on a measurement the log does not hold.
             out.unreplayable += 1;
             obs_known = false;
             continue;
         };
-        if rec_e.restarted() {
-            obs.restart();
-            obs_known = true;
+        match rec_e.start() {
+            Start::Continuing => {}
+            Start::NewProcess => {
+                obs.restart();
+                obs_known = true;
+            }
+            Start::AfterGap => {
+                obs.restart_after_gap(last_est.map_or(0, |l| k.saturating_sub(l + 1)));
+                obs_known = true;
+            }
         }
         let delta1 = if what_if {
             prev_cmd

@@ -118,9 +118,24 @@ impl MeasurementV1 {
 /// Bit of [`EstimateV2::flags`] and [`CommandV2::flags`]: the step functions started afresh at
 /// this sample (the first sample of a process, or the first after a gap upstream).
 pub const FLAG_RESTARTED: u64 = 1;
+/// Bit of [`EstimateV2::flags`], with [`FLAG_RESTARTED`]: the first sample of a new observer
+/// process (nothing carried over), not a restart after a gap (which carries the rotor states
+/// across it): a replay must restart the same way.
+pub const FLAG_NEW_PROCESS: u64 = 4;
 /// Bit of [`CommandV2::flags`]: computed by the stack's controller (not by another publisher
 /// on the command topic, such as `trms inject rogue-command`).
 pub const FLAG_CONTROLLER: u64 = 2;
+
+/// How a stage's step began.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// From the state of the previous step.
+    Continuing,
+    /// Afresh after a gap upstream (what may be carried across it is).
+    AfterGap,
+    /// Afresh in a new process.
+    NewProcess,
+}
 
 /// What the observer concludes from measurement k. It carries the inputs of its step beside
 /// the measurement (delta1 of command k-1, whether the observer started afresh), so that a
@@ -152,7 +167,7 @@ impl EstimateV2 {
         observer_compute_ns: u64,
         levant_compute_ns: u64,
         delta1_in: Option<Axes<f64>>,
-        restarted: bool,
+        start: Start,
     ) -> Self {
         Self {
             stamp,
@@ -165,7 +180,22 @@ impl EstimateV2 {
             observer_compute_ns,
             levant_compute_ns,
             delta1_in: a(delta1_in.unwrap_or(Axes::splat(f64::NAN))),
-            flags: if restarted { FLAG_RESTARTED } else { 0 },
+            flags: match start {
+                Start::Continuing => 0,
+                Start::AfterGap => FLAG_RESTARTED,
+                Start::NewProcess => FLAG_RESTARTED | FLAG_NEW_PROCESS,
+            },
+        }
+    }
+    /// How the observer's step began.
+    pub fn start(&self) -> Start {
+        match (
+            self.flags & FLAG_RESTARTED != 0,
+            self.flags & FLAG_NEW_PROCESS != 0,
+        ) {
+            (false, _) => Start::Continuing,
+            (true, false) => Start::AfterGap,
+            (true, true) => Start::NewProcess,
         }
     }
     /// The delta1 input of this step (None: the observer had no command k-1).

@@ -213,6 +213,9 @@ pub struct Observer {
     prev_accel: Axes<f64>,
     smdo: Smdo,
     initialized: bool,
+    /// The rotor states carried across a gap by [`Observer::restart_after_gap`], for the
+    /// first tick after it.
+    carried_rotor: Option<Axes<f64>>,
 }
 
 impl Observer {
@@ -239,19 +242,21 @@ impl Observer {
             prev_thrust: Axes::splat(0.0),
             prev_accel: Axes::splat(0.0),
             initialized: false,
+            carried_rotor: None,
         })
     }
 
     /// Initialises from a measurement (bumpless start or restart): differentiators at the
     /// measured angles with zero rate, rotor states at the duty now applied (its steady
-    /// state), the SMDO at `s = 0` with a zero disturbance estimate.
+    /// state) or as carried across a gap, the SMDO at `s = 0` with a zero disturbance
+    /// estimate.
     pub fn reset(&mut self, m: &Measurement) {
         let rate = if m.rate.is_finite() {
             m.rate
         } else {
             Axes::splat(0.0)
         };
-        self.rotor = m.applied_duty;
+        self.rotor = self.carried_rotor.take().unwrap_or(m.applied_duty);
         self.prev_duty = m.applied_duty;
         self.prev_thrust = self.model.thrust(self.rotor);
         let f1 = self.model.f1(m.angle, rate, self.rotor);
@@ -296,9 +301,29 @@ impl Observer {
         )
     }
 
-    /// Forgets the state: the next step initialises from its measurement (after a gap in the
-    /// measurements, e.g. when the plant restarted).
+    /// Forgets the state: the next step initialises from its measurement, as a new process
+    /// does.
     pub fn restart(&mut self) {
+        self.initialized = false;
+        self.carried_rotor = None;
+    }
+
+    /// After a gap of `missed` ticks without a measurement (the plant restarted, its sensor
+    /// failed, this observer was stopped): forgets the state as [`Observer::restart`] does,
+    /// except the rotor states, which are carried across the gap. Whatever the gap's cause,
+    /// the plant was in its safe state through it (no measurement, or no estimate and so no
+    /// command), its rotors ramped to zero; the rotors themselves slow down only through
+    /// their lag. Restarted at the duty applied after the gap (the safe state's zero, the ramp
+    /// out), the rotor states said the main rotor had stopped when, 0.3 s into a 1.43 s lag,
+    /// it still had 80 % of its input; the plan then started from a falling beam and drove
+    /// it 0.5 rad down (a soak's sensor-read faults: 12 s to settle).
+    pub fn restart_after_gap(&mut self, missed: u64) {
+        if self.initialized {
+            // The last known duty over the first interval, then zero.
+            let next = self.rotor.zip(self.rotor_decay, |x, a| a * x)
+                + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
+            self.carried_rotor = Some(next.zip(self.rotor_decay, |x, a| x * a.powf(missed as f64)));
+        }
         self.initialized = false;
     }
 
@@ -499,5 +524,45 @@ mod tests {
             0.8 * (1.0 - (-1.0 / model.p.t_mr).exp()),
         );
         assert!((last.rotor.h - want.h).abs() < 1e-12 && (last.rotor.v - want.v).abs() < 1e-12);
+    }
+
+    /// Across a gap the rotors decay through their lag from where they were (the plant's safe
+    /// state applies zero): the same states as stepping through the gap with zero duty. A new
+    /// start has nothing to carry and takes the duty applied now.
+    #[test]
+    fn a_gap_carries_the_rotor_states_through_their_lag() {
+        let model = Model::default();
+        let new = || Observer::new(model, ObserverConfig::default(), 1e-3).unwrap();
+        let hover = Measurement {
+            applied_duty: Axes::new(0.1, 0.8),
+            ..Measurement::default()
+        };
+        let (mut through, mut gapped) = (new(), new());
+        for _ in 0..5000 {
+            through.step(&hover, None);
+            gapped.step(&hover, None);
+        }
+        // 300 ticks without a measurement; the plant applied zero over them.
+        let off = Measurement::default();
+        let mut want = Estimate::default();
+        for _ in 0..301 {
+            want = through.step(&off, None);
+        }
+        gapped.restart_after_gap(300);
+        let got = gapped.step(&off, None);
+        assert!(
+            (got.rotor.v - want.rotor.v).abs() < 1e-12,
+            "{got:?} vs {want:?}"
+        );
+        assert!(
+            (got.rotor.h - want.rotor.h).abs() < 1e-12,
+            "{got:?} vs {want:?}"
+        );
+        assert!(got.rotor.v > 0.6, "the main rotor still turns: {got:?}");
+        // Restarted as a new process: the duty applied now.
+        let mut fresh = new();
+        fresh.step(&hover, None);
+        fresh.restart();
+        assert_eq!(fresh.step(&off, None).rotor, Axes::splat(0.0));
     }
 }
