@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use trms_contract::run::{EpisodeReport, RunSummary};
 use trms_contract::stack::{Mode, StackConfig};
-use trms_contract::summary::{Episode, PlantSummary};
+use trms_contract::summary::{Episode, PlantSummary, Resumed};
 use trms_contract::topic::ServiceId;
 use trms_core::control::LawKind;
 use trms_core::gate::SafeCause;
@@ -81,10 +81,22 @@ pub struct KindReport {
     /// the band it held before the fault and staying there for a second (the fault report's
     /// `settled`: the first return alone is 0 whenever the error had not left the band yet).
     pub recovery_s: P3,
+    /// The fault report's first return into the band (0 when the error had not left it yet
+    /// at the exit), beside the recovery for comparison.
+    pub first_return_s: P3,
     /// Episodes whose error was not back in its band within the fault report's horizon.
     pub not_recovered: usize,
     /// Episodes whose settling the next episode cut short (not judged).
     pub recovery_cut_by_next_episode: usize,
+}
+
+/// One kind's counts and the samples of its percentiles, while the faults are matched.
+#[derive(Default)]
+struct KindSamples {
+    report: KindReport,
+    detection: Vec<f64>,
+    recovery: Vec<f64>,
+    first_return: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -98,6 +110,9 @@ pub struct SoakReport {
     /// Ticks the logger said it could not assemble (`lost-ticks.csv`): accounted for, since
     /// the log says where it has a hole, but rows missing all the same.
     pub logger_lost_ticks: u64,
+    /// Of those, the ticks outside every fault and plant episode: lost because the logger
+    /// fell behind (it is SCHED_OTHER by design), not to a fault.
+    pub logger_lost_outside_faults: u64,
     pub unfaulted_crashes: u64,
     pub leaks: sample::Growth,
     /// Safe-state episodes no fault explains (the VM's own stalls).
@@ -256,13 +271,24 @@ fn analyse(
     eps.sort_by_key(|e| e.last_valid_tick);
     let judged = crate::faults::report(&eps, rows, dt).per_episode;
     let lost = crate::cmd::run::read_lost_ticks(&plan.out)?;
+    let seqs: Vec<u64> = rows.iter().map(|r| r.seq).collect();
+    let last = seqs.last().copied().unwrap_or(0);
+    let windows = fault_windows(
+        &plant.resumes,
+        &plant.episodes,
+        &inj.injected,
+        t0,
+        period_ns,
+        last,
+    );
+    let acc = accounting(&seqs, &windows, &lost);
     let mut used = vec![false; judged.len()];
-    let mut by_kind: BTreeMap<FaultKind, (KindReport, Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    let mut by_kind: BTreeMap<FaultKind, KindSamples> = BTreeMap::new();
     for f in &inj.injected {
         let e = by_kind.entry(f.planned.kind).or_default();
-        e.0.count += 1;
+        e.report.count += 1;
         if f.error.is_some() {
-            e.0.not_injected += 1;
+            e.report.not_injected += 1;
             continue;
         }
         let at = match f.planned.kind {
@@ -277,25 +303,30 @@ fn analyse(
         if let Some(i) = hit {
             used[i] = true;
             let j = &judged[i];
-            e.0.episodes += 1;
-            e.1.push(j.detection_ticks as f64);
+            e.report.episodes += 1;
+            e.detection.push(j.detection_ticks as f64);
+            e.first_return.extend(j.recovery_s);
             match j.settled_s {
-                Some(r) => e.2.push(r),
-                None if j.settling_cut_by_next_episode => e.0.recovery_cut_by_next_episode += 1,
-                None => e.0.not_recovered += 1,
+                Some(r) => e.recovery.push(r),
+                None if j.settling_cut_by_next_episode => {
+                    e.report.recovery_cut_by_next_episode += 1
+                }
+                None => e.report.not_recovered += 1,
             }
         }
     }
     let worst_command_loss_detection = by_kind
         .iter()
         .filter(|(k, _)| k.loses_commands())
-        .flat_map(|(_, v)| v.1.iter().copied())
+        .flat_map(|(_, v)| v.detection.iter().copied())
         .reduce(f64::max);
     let faults = by_kind
         .into_iter()
-        .map(|(k, (mut r, d, rec))| {
-            r.detection_ticks = p3(d);
-            r.recovery_s = p3(rec);
+        .map(|(k, e)| {
+            let mut r = e.report;
+            r.detection_ticks = p3(e.detection);
+            r.recovery_s = p3(e.recovery);
+            r.first_return_s = p3(e.first_return);
             (k, r)
         })
         .collect();
@@ -305,8 +336,9 @@ fn analyse(
         rate_per_min: a.rate,
         faults,
         invalid_commands_applied: plant.gate.invalid_applied,
-        unaccounted_ticks: unaccounted(rows, &plant, &lost, &inj.injected, t0, period_ns),
+        unaccounted_ticks: acc.unaccounted,
         logger_lost_ticks: lost.iter().map(|(a, b)| b + 1 - a).sum(),
+        logger_lost_outside_faults: acc.lost_outside_faults,
         unfaulted_crashes: unfaulted(inj),
         leaks: inj.sampler.growth(),
         unexplained_episodes: used.iter().filter(|u| !**u).count(),
@@ -346,33 +378,58 @@ fn unfaulted(inj: &Injector) -> u64 {
         .count() as u64
 }
 
-/// Ticks the plant ran that no trajectory segment holds, outside the faults that lose rows
-/// by design (a stage or the logger down, a failed sensor read, a full disk), outside the
-/// plant's own outages, outside its safe-state episodes (ticks it counted as missing) and
-/// outside the ranges the logger said it lost.
-fn unaccounted(
-    rows: &[TrajectoryRow],
-    plant: &PlantSummary,
-    lost: &[(u64, u64)],
+/// How every tick the plant ran is accounted for.
+struct Accounting {
+    /// Ticks that no trajectory segment holds, outside the faults that lose rows by design
+    /// (a stage or the logger down, a failed sensor read, a full disk), outside the plant's
+    /// own outages, outside its safe-state episodes (ticks it counted as missing) and outside
+    /// the ranges the logger said it lost.
+    unaccounted: u64,
+    /// Ticks the logger said it lost outside every fault and plant episode: what it lost by
+    /// falling behind (its subscriber buffers overwritten), not to a fault.
+    lost_outside_faults: u64,
+}
+
+/// `seqs`: the ticks the trajectory holds, ascending; `windows`: where rows are missing by
+/// design ([`fault_windows`]); `lost`: the logger's own ranges.
+fn accounting(seqs: &[u64], windows: &[(u64, u64)], lost: &[(u64, u64)]) -> Accounting {
+    let last = seqs.last().copied().unwrap_or(0);
+    let inside = |k: u64, w: &[(u64, u64)]| w.iter().any(|(a, b)| k >= *a && k <= *b);
+    let have: std::collections::HashSet<u64> = seqs.iter().copied().collect();
+    Accounting {
+        unaccounted: (0..=last)
+            .filter(|k| !have.contains(k) && !inside(*k, windows) && !inside(*k, lost))
+            .count() as u64,
+        lost_outside_faults: lost
+            .iter()
+            .flat_map(|(a, b)| *a..=*b)
+            .filter(|k| !inside(*k, windows))
+            .count() as u64,
+    }
+}
+
+/// The tick ranges in which rows are missing by design: the plant's outages and safe-state
+/// episodes, and each injected fault that takes a stage, the logger or a sensor away.
+fn fault_windows(
+    resumes: &[Resumed],
+    episodes: &[Episode],
     injected: &[Injected],
     t0: u64,
     period_ns: u64,
-) -> u64 {
-    let last = rows.last().map_or(0, |r| r.seq);
-    let mut windows: Vec<(u64, u64)> = plant
-        .resumes
+    last: u64,
+) -> Vec<(u64, u64)> {
+    let mut windows: Vec<(u64, u64)> = resumes
         .iter()
         .map(|r| (r.from_tick.saturating_sub(30), r.at_tick + 30))
         .collect();
     // The plant's own safe-state episodes: a tick whose command never came has no row (the
     // logger assembles a row from a tick's three samples), and the plant counted it missing.
-    windows.extend(plant.episodes.iter().map(|e| {
+    windows.extend(episodes.iter().map(|e| {
         (
             e.last_valid_tick,
             e.exit_tick.unwrap_or(last).max(e.entry_tick),
         )
     }));
-    windows.extend_from_slice(lost);
     for f in injected.iter().filter(|f| f.error.is_none()) {
         use FaultKind::*;
         let at = tick_of(f.at_ns, t0, period_ns);
@@ -391,10 +448,7 @@ fn unaccounted(
         };
         windows.push((a.saturating_sub(30), b));
     }
-    let have: std::collections::HashSet<u64> = rows.iter().map(|r| r.seq).collect();
-    (0..=last)
-        .filter(|k| !have.contains(k) && !windows.iter().any(|(a, b)| k >= a && k <= b))
-        .count() as u64
+    windows
 }
 
 fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
@@ -402,7 +456,7 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "# Soak: {:.0} s, seed {}, {} faults a minute\n\n{} faults injected, {} cycles; restarts {:?}.\n\n| fault | count | episodes | detection p50 / p99 / max [ticks] | recovery p50 / p99 / max [s] | not recovered / cut short |\n|---|---|---|---|---|---|",
+        "# Soak: {:.0} s, seed {}, {} faults a minute\n\n{} faults injected, {} cycles; restarts {:?}.\n\n| fault | count | episodes | detection p50 / p99 / max [ticks] | recovery p50 / p99 / max [s] | first return p99 [s] | not recovered / cut short |\n|---|---|---|---|---|---|---|",
         r.duration_s,
         r.seed,
         r.rate_per_min,
@@ -414,7 +468,7 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
     for (k, v) in &r.faults {
         let _ = writeln!(
             s,
-            "| {} | {}{} | {} | {} / {} / {} | {} / {} / {} | {} / {} |",
+            "| {} | {}{} | {} | {} / {} / {} | {} / {} / {} | {} | {} / {} |",
             k.name(),
             v.count,
             if v.not_injected > 0 {
@@ -429,20 +483,22 @@ fn markdown(r: &SoakReport, injected: &[Injected]) -> String {
             f(v.recovery_s.p50),
             f(v.recovery_s.p99),
             f(v.recovery_s.max),
+            f(v.first_return_s.p99),
             v.not_recovered,
             v.recovery_cut_by_next_episode
         );
     }
     let _ = writeln!(
         s,
-        "\nRecovery: from the plant's exit from the safe state to the error back inside its pre-fault band and staying there for a second; not recovered: not so within 30 s; cut short: the next episode came first."
+        "\nRecovery: from the plant's exit from the safe state to the error back inside its pre-fault band and staying there for a second (first return: the first tick back inside it); not recovered: not so within 30 s; cut short: the next episode came first."
     );
     let _ = writeln!(
         s,
-        "\nInvariants: invalid commands applied {}, unaccounted ticks {} (besides {} the logger said it lost), crashes of unfaulted services {}, episodes no fault explains {}; growth over the run (worst service): descriptors {:+}, RSS {:+} kB, shared-memory entries {:+}.",
+        "\nInvariants: invalid commands applied {}, unaccounted ticks {} (besides {} the logger said it lost, {} of them outside any fault), crashes of unfaulted services {}, episodes no fault explains {}; growth over the run (worst service): descriptors {:+}, RSS {:+} kB, shared-memory entries {:+}.",
         r.invalid_commands_applied,
         r.unaccounted_ticks,
         r.logger_lost_ticks,
+        r.logger_lost_outside_faults,
         r.unfaulted_crashes,
         r.unexplained_episodes,
         r.leaks.fds,
@@ -465,6 +521,7 @@ mod tests {
             invalid_commands_applied: 0,
             unaccounted_ticks: 0,
             logger_lost_ticks: 0,
+            logger_lost_outside_faults: 0,
             unfaulted_crashes: 0,
             leaks: sample::Growth::default(),
             unexplained_episodes: 3,
@@ -514,6 +571,18 @@ mod tests {
             10_900
         ));
         assert!(!explains(&restart, 9_000, 9_900));
+    }
+
+    #[test]
+    fn a_missing_row_is_accounted_by_a_fault_or_the_logger_s_own_range_or_not_at_all() {
+        // Rows 0..100 except 10-12 (inside a fault), 40-44 (the logger's range, no fault) and
+        // 70 (nobody's).
+        let seqs: Vec<u64> = (0..100)
+            .filter(|k| !(10..=12).contains(k) && !(40..=44).contains(k) && *k != 70)
+            .collect();
+        let a = accounting(&seqs, &[(8, 15)], &[(11, 12), (40, 44)]);
+        assert_eq!(a.unaccounted, 1, "tick 70");
+        assert_eq!(a.lost_outside_faults, 5, "40-44; 11-12 were the fault's");
     }
 
     #[test]
