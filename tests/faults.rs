@@ -12,7 +12,7 @@
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use trms_system_tests::{bin, run_prefix, shm_entries, Scratch};
+use trms_system_tests::{bin, restarts, run_prefix, shm_entries, RunSummary, Scratch, ServiceId};
 
 #[test]
 fn controller_deaths_and_rogue_commands() {
@@ -64,24 +64,23 @@ fn controller_deaths_and_rogue_commands() {
     inject(&["rogue-command", "out-of-range", "--count", "100"]);
     let out = stack.wait_with_output().unwrap();
     assert!(out.status.success(), "the run failed");
-    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let f = &s["faults"];
-    assert_eq!(f["restarts"]["controller"], 2, "{f}");
-    assert_eq!(f["restarts"]["observer"], 1, "{f}");
-    assert_eq!(f["restarts"]["logger"], 1, "{f}");
-    assert_eq!(f["restarts"]["plant"], 0, "{f}");
-    assert!(f["safe_state_entries"].as_u64().unwrap() >= 4, "{f}");
-    assert!(f["max_detection_ticks"].as_u64().unwrap() <= 3, "{f}");
-    assert_eq!(f["invalid_commands_applied"], 0, "{f}");
+    let s: RunSummary = serde_json::from_slice(&out.stdout).expect("the run's summary");
+    let f = &s.faults;
+    assert_eq!(restarts(&s, ServiceId::Controller), 2, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Observer), 1, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Logger), 1, "{f:?}");
+    assert_eq!(restarts(&s, ServiceId::Plant), 0, "{f:?}");
+    assert!(f.safe_state_entries >= 4, "{f:?}");
+    assert!(f.max_detection_ticks <= 3, "{f:?}");
+    assert_eq!(f.invalid_commands_applied, 0, "{f:?}");
     // Nearly every rogue command meets its tick (a few may land while the plant already
     // moved on, and then count as stale).
-    let rejected = f["invalid_commands_rejected"].as_u64().unwrap()
-        + f["stale_commands_rejected"].as_u64().unwrap();
-    assert!(rejected >= 240, "{f}");
+    let rejected = f.invalid_commands_rejected + f.stale_commands_rejected;
+    assert!(rejected >= 240, "{f:?}");
     // The logger continued in a second segment; across segments every written tick is unique.
-    let cycles = s["cycles"].as_u64().unwrap();
-    let l = &s["logger"];
-    assert_eq!(l["segments"], 2, "{l}");
+    let cycles = s.cycles;
+    let l = &s.logger;
+    assert_eq!(l.segments, 2, "{l:?}");
     let mut seqs = Vec::new();
     for name in ["trajectory.csv", "trajectory.1.csv"] {
         let text = std::fs::read_to_string(run.join(name)).unwrap();
@@ -99,10 +98,10 @@ fn controller_deaths_and_rogue_commands() {
     seqs.sort_unstable();
     seqs.dedup();
     assert_eq!(seqs.len(), n, "a tick was written twice");
-    assert_eq!(n as u64, l["received"].as_u64().unwrap(), "{l}");
+    assert_eq!(n as u64, l.received, "{l:?}");
     assert!(seqs.iter().all(|k| *k < cycles));
     // Every tick is written in some segment or counted missed.
-    assert_eq!(n as u64 + l["missed"].as_u64().unwrap(), cycles, "{l}");
+    assert_eq!(n as u64 + l.missed, cycles, "{l:?}");
     // Tracking resumed after the last restart: level again at the end of the run.
     let csv = std::fs::read_to_string(run.join("trajectory.1.csv")).unwrap();
     let mut rd = csv::Reader::from_reader(csv.as_bytes());
@@ -119,8 +118,8 @@ fn controller_deaths_and_rogue_commands() {
     // is still settling from the 200 ms stop). `faults.md` has the recovery per episode.
     assert!(
         mean < 0.15,
-        "mean |pitch| over the last second {mean}; plant: {}",
-        s["plant"]
+        "mean |pitch| over the last second {mean}; plant: {:?}",
+        s.plant
     );
     assert_eq!(shm_entries(&run_prefix(&run)), Vec::<String>::new());
 }

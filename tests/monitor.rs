@@ -12,6 +12,7 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use trms_contract::monitor::{EpisodeCause, EpisodeView, Snapshot};
 use trms_contract::summary::BridgeSummary;
 use trms_system_tests::{
     bin, finish_run, inject, restarts, run_prefix, serial, service_summary, shm_entries, start_run,
@@ -25,8 +26,21 @@ fn text(o: &std::process::Output) -> (String, String) {
     )
 }
 
+/// A remote monitor's `--json`: the snapshot, and where it came from and how old it was.
+#[derive(serde::Deserialize)]
+struct RemoteView {
+    #[serde(flatten)]
+    snap: Snapshot,
+    remote: RemoteInfo,
+}
+
+#[derive(serde::Deserialize)]
+struct RemoteInfo {
+    age_ms: f64,
+}
+
 /// `trms ARGS` until it succeeds (a stack's services take a moment to come up), at most 10 s.
-fn until_ok(args: &[&str]) -> serde_json::Value {
+fn until_ok<T: serde::de::DeserializeOwned>(args: &[&str]) -> T {
     let t0 = Instant::now();
     loop {
         let o = trms(args);
@@ -39,7 +53,7 @@ fn until_ok(args: &[&str]) -> serde_json::Value {
     }
 }
 
-fn monitor_once(run: &Path) -> serde_json::Value {
+fn monitor_once(run: &Path) -> Snapshot {
     until_ok(&[
         "monitor",
         "--run",
@@ -72,14 +86,16 @@ fn bridge_config(dir: &Scratch, port: u16) -> std::path::PathBuf {
 /// segment), and no bad duty reached the rotors. Missing commands are printed, not judged:
 /// on this shared 2-core machine other users' load causes them with or without a monitor
 /// (docs/monitor.md has the measured comparison).
+const STAGES: [ServiceId; 4] = [
+    ServiceId::Plant,
+    ServiceId::Observer,
+    ServiceId::Controller,
+    ServiceId::Logger,
+];
+
 fn assert_loop_untouched(s: &RunSummary, cycles: u64) {
     assert_eq!(s.cycles, cycles, "{s:?}");
-    for svc in [
-        ServiceId::Plant,
-        ServiceId::Observer,
-        ServiceId::Controller,
-        ServiceId::Logger,
-    ] {
+    for svc in STAGES {
         assert_eq!(restarts(s, svc), 0, "{svc}: {s:?}");
     }
     assert_eq!(s.logger.segments, 1, "{s:?}");
@@ -106,24 +122,28 @@ fn once_json_shows_a_live_stack_and_no_stack_is_one_line() {
     let run = dir.path("run");
     let g = start_run(&run, "square", "6", None);
     let s = monitor_once(&run);
-    assert!(s["tick"].as_u64().unwrap() > 0, "{s}");
-    for svc in ["plant", "observer", "controller", "logger"] {
-        assert_eq!(s["services"][svc]["alive"], true, "{svc}: {s}");
-        assert_eq!(s["services"][svc]["restarts"], 0, "{svc}: {s}");
+    assert!(s.tick > 0, "{s:?}");
+    for svc in STAGES {
+        let h = &s.services[&svc];
+        assert!(h.alive && h.restarts == 0, "{svc}: {h:?}");
     }
-    for k in ["angles", "reference", "duty"] {
-        assert!(s[k]["h"].is_f64() && s[k]["v"].is_f64(), "{k}: {s}");
+    for (k, v) in [
+        ("angles", s.angles),
+        ("reference", s.reference),
+        ("duty", s.duty),
+    ] {
+        assert!(
+            v.is_some_and(|v| v.h.is_finite() && v.v.is_finite()),
+            "{k}: {s:?}"
+        );
     }
-    assert_eq!(s["safe_state"], false);
-    let e2e = &s["latency_us"]["e2e"];
-    assert!(e2e["count"].as_u64().unwrap() > 100, "{e2e}");
-    let (p50, p99, max) = (
-        e2e["p50"].as_f64().unwrap(),
-        e2e["p99"].as_f64().unwrap(),
-        e2e["max"].as_f64().unwrap(),
+    assert!(!s.safe_state);
+    let e2e = &s.latency_us.e2e;
+    assert!(e2e.count > 100, "{e2e:?}");
+    assert!(
+        0.0 < e2e.p50 && e2e.p50 <= e2e.p99 && e2e.p99 <= e2e.max,
+        "{e2e:?}"
     );
-    assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{e2e}");
-    assert!(s["deadline_misses"].is_u64());
     // Plain text too.
     let o = trms(&["monitor", "--run", run.to_str().unwrap(), "--once"]);
     let (out, err) = text(&o);
@@ -296,32 +316,33 @@ fn the_bridge_serves_a_remote_monitor_over_loopback_and_comes_back_after_a_kill(
     let g = start_run(&run, "square", "12", Some(&cfg));
     monitor_once(&run);
     let ep = format!("tcp/127.0.0.1:{port}");
-    let remote = || until_ok(&["monitor", "--zenoh", &ep, "--once", "--json"]);
+    let remote = || until_ok::<RemoteView>(&["monitor", "--zenoh", &ep, "--once", "--json"]);
     let r = remote();
-    assert!(r["tick"].as_u64().unwrap() > 0, "{r}");
-    assert_eq!(r["instance"], run_instance(&run));
-    for svc in ["plant", "observer", "controller", "logger", "bridge"] {
-        assert_eq!(r["services"][svc]["alive"], true, "{svc}: {r}");
+    let (snap, age_ms) = (&r.snap, r.remote.age_ms);
+    assert!(snap.tick > 0, "{snap:?}");
+    assert_eq!(snap.instance, run_instance(&run));
+    for svc in ServiceId::ALL {
+        assert!(snap.services[&svc].alive, "{svc}: {snap:?}");
     }
-    assert!(r["latency_us"]["e2e"]["p99"].as_f64().unwrap() > 0.0, "{r}");
-    assert!(r["angles"]["h"].is_f64() && r["duty"]["v"].is_f64(), "{r}");
-    assert!(r["remote"]["age_ms"].as_f64().unwrap() >= 0.0, "{r}");
+    assert!(snap.latency_us.e2e.p99 > 0.0, "{snap:?}");
+    assert!(snap.angles.is_some() && snap.duty.is_some(), "{snap:?}");
+    assert!(age_ms >= 0.0, "{age_ms}");
     // Kill the bridge: the supervisor restarts it, the remote monitor finds it again.
     inject(&run, &["kill", "bridge"]);
     std::thread::sleep(Duration::from_millis(1500));
     let t0 = Instant::now();
     let again = loop {
-        let r = remote();
-        if r["services"]["bridge"]["restarts"].as_u64() >= Some(1) {
+        let r = remote().snap;
+        if r.services[&ServiceId::Bridge].restarts >= 1 {
             break r;
         }
         assert!(
             t0.elapsed() < Duration::from_secs(8),
-            "no restarted bridge: {r}"
+            "no restarted bridge: {r:?}"
         );
         std::thread::sleep(Duration::from_millis(300));
     };
-    assert!(again["tick"].as_u64() > r["tick"].as_u64(), "{again}");
+    assert!(again.tick > snap.tick, "{again:?}");
     let prefix = run_prefix(&run);
     let s = finish_run(g);
     assert_loop_untouched(&s, 12_001);
@@ -399,13 +420,13 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
         nix::sys::signal::Signal::SIGTERM,
     );
     let out = mon.wait_with_output().expect("monitor output");
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+    let lines: Vec<Snapshot> = String::from_utf8_lossy(&out.stdout)
         .lines()
-        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .map(|l| serde_json::from_str(l).expect("a snapshot per line"))
         .collect();
     assert!(lines.len() > 10, "{} lines", lines.len());
     assert!(
-        lines.iter().any(|l| l["safe_state"] == true),
+        lines.iter().any(|l| l.safe_state),
         "the safe state never showed"
     );
     let last = lines.last().unwrap();
@@ -413,10 +434,7 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     assert!(s.plant.safe_state_entries >= 1, "{s:?}");
     // Within what the monitor saw (its first tick to well before its last), its episodes
     // enter the safe state at the very ticks the plant's gate did.
-    let (from, to) = (
-        lines[0]["tick"].as_u64().unwrap() + 10,
-        last["tick"].as_u64().unwrap().saturating_sub(100),
-    );
+    let (from, to) = (lines[0].tick + 10, last.tick.saturating_sub(100));
     let plant: Vec<u64> = s
         .faults
         .per_episode
@@ -427,14 +445,14 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     // Every episode any snapshot showed (a snapshot carries the latest 16), latest state.
     let mut all = std::collections::BTreeMap::new();
     for l in &lines {
-        for e in l["episodes"].as_array().unwrap() {
-            all.insert(e["from_tick"].as_u64().unwrap(), e.clone());
+        for e in &l.episodes {
+            all.insert(e.from_tick, *e);
         }
     }
-    let eps: Vec<&serde_json::Value> = all.values().collect();
+    let eps: Vec<&EpisodeView> = all.values().collect();
     let seen: Vec<u64> = eps
         .iter()
-        .map(|e| e["safe_tick"].as_u64().unwrap())
+        .map(|e| e.safe_tick)
         .filter(|t| (from..to).contains(t))
         .collect();
     assert!(
@@ -447,13 +465,8 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     let longest = eps
         .iter()
         .copied()
-        .max_by_key(|e| {
-            e["back_tick"].as_u64().unwrap_or(u64::MAX) - e["from_tick"].as_u64().unwrap()
-        })
+        .max_by_key(|e| e.back_tick.unwrap_or(u64::MAX) - e.from_tick)
         .unwrap();
-    assert_eq!(longest["cause"], "commands-missing", "{longest}");
-    assert!(
-        longest["missing_commands"].as_u64().unwrap() > 100,
-        "a 300 ms stop: {longest}"
-    );
+    assert_eq!(longest.cause, EpisodeCause::CommandsMissing, "{longest:?}");
+    assert!(longest.missing_commands > 100, "a 300 ms stop: {longest:?}");
 }

@@ -3,7 +3,8 @@
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use trms_system_tests::{bin, shm_entries, Scratch};
+use trms_contract::summary::{LoggerSummary, PlantSummary};
+use trms_system_tests::{bin, service_summary, shm_entries, Scratch};
 
 struct Kill(Vec<Child>);
 impl Drop for Kill {
@@ -69,20 +70,16 @@ fn sigterm_stops_the_stack_cleanly() {
         vec![Some(0); 4],
         "exit codes (logger, controller, observer, plant)"
     );
-    let read = |n: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("run").join(n)).unwrap()).unwrap()
-    };
-    let plant = read("plant.json");
-    let ticks = plant["ticks"].as_u64().unwrap();
+    let plant: PlantSummary = service_summary(&dir.0.join("run"));
     assert!(
-        ticks > 100 && ticks < 30_000,
-        "the plant stopped early: {ticks} ticks"
+        plant.ticks > 100 && plant.ticks < 30_000,
+        "the plant stopped early: {} ticks",
+        plant.ticks
     );
-    let logger = read("logger.json");
+    let logger: LoggerSummary = service_summary(&dir.0.join("run"));
     assert!(
-        logger["rows"].as_u64().unwrap() + logger["incomplete_ticks"].as_u64().unwrap() + 1
-            >= ticks,
-        "{logger}"
+        logger.rows + logger.incomplete_ticks + 1 >= plant.ticks,
+        "{logger:?}"
     );
     // Nothing of this run left in shared memory once the nodes are gone.
     let mut ice = iceoryx2::config::Config::default();

@@ -1,7 +1,7 @@
 //! The four-process stack over iceoryx2, end to end: the shared-memory loop must reproduce the
 //! in-process simulation bit for bit, and leave nothing behind in shared memory.
 
-use trms_system_tests::{run_prefix, serial, shm_entries, trms, Scratch};
+use trms_system_tests::{run_prefix, serial, shm_entries, trms, RunSummary, Scratch};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
@@ -13,7 +13,7 @@ fn run_and_sim(
     mode: &str,
     scenario: &str,
     seconds: &str,
-) -> (serde_json::Value, Vec<String>, Vec<String>) {
+) -> (RunSummary, Vec<String>, Vec<String>) {
     let run_dir = dir.path("run");
     let o = trms(&[
         "run",
@@ -28,7 +28,7 @@ fn run_and_sim(
         "--json",
     ]);
     assert!(o.status.success(), "trms run failed: {}", stderr(&o));
-    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON summary");
+    let summary: RunSummary = serde_json::from_slice(&o.stdout).expect("the run's summary");
     let sim_dir = dir.path("sim");
     let o = trms(&[
         "sim",
@@ -59,9 +59,9 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
     let _one = serial();
     let dir = Scratch::new("lockstep");
     let (s, run, sim) = run_and_sim(&dir, "lockstep", "square", "3");
-    assert_eq!(s["cycles"], 3001);
-    assert_eq!(s["plant"]["missing_commands"], 0, "{s}");
-    assert_eq!(s["logger"]["missed"], 0);
+    assert_eq!(s.cycles, 3001);
+    assert_eq!(s.plant.missing_commands, 0, "{s:?}");
+    assert_eq!(s.logger.missed, 0);
     assert_eq!(run.len(), sim.len());
     for (i, (a, b)) in run.iter().zip(&sim).enumerate() {
         assert_eq!(a, b, "line {} differs", i + 1);
@@ -98,16 +98,14 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
         assert!(dir.path("run").join(f).exists(), "{f} missing");
     }
     // Latency figures are present and plausible (not asserted against a maximum: noisy VM).
-    for k in [
-        "e2e",
-        "observer_compute",
-        "levant_compute",
-        "controller_compute",
+    let l = &s.latency_us;
+    for (k, h) in [
+        ("e2e", &l.e2e),
+        ("observer_compute", &l.observer_compute),
+        ("levant_compute", &l.levant_compute),
+        ("controller_compute", &l.controller_compute),
     ] {
-        assert!(
-            s["latency_us"][k]["count"].as_u64().unwrap() > 2900,
-            "{k}: {s}"
-        );
+        assert!(h.count > 2900, "{k}: {h:?}");
     }
 }
 
@@ -116,11 +114,11 @@ fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
     let _one = serial();
     let dir = Scratch::new("realtime");
     let (s, run, sim) = run_and_sim(&dir, "realtime", "sine", "3");
-    assert_eq!(s["cycles"], 3001);
+    assert_eq!(s.cycles, 3001);
     assert_eq!(run.len(), sim.len(), "the logger wrote every tick");
     // With no command missed, the run is the simulation to the last bit; a missed command
     // (the VM stalls for milliseconds at times) changes what the plant applies from then on.
-    let first_missing = s["plant"]["first_missing_seq"].as_u64();
+    let first_missing = s.plant.first_missing_seq;
     let identical_until = first_missing.map_or(run.len(), |k| (k as usize + 2).min(run.len()));
     for i in 0..identical_until {
         assert_eq!(
@@ -130,7 +128,7 @@ fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
             i + 1
         );
     }
-    assert!(s["latency_us"]["wake"]["count"].as_u64().unwrap() >= 3000);
+    assert!(s.latency_us.wake.count >= 3000);
 }
 
 #[test]
