@@ -18,14 +18,8 @@ use trms_contract::summary::LoggerSummary;
 use trms_core::gate::SafeCause;
 use trms_system_tests::{
     finish_run as finish, inject, restarts, serial, service_summary, start_run, Scratch, ServiceId,
+    STAGES,
 };
-
-const STAGES: [ServiceId; 4] = [
-    ServiceId::Plant,
-    ServiceId::Observer,
-    ServiceId::Controller,
-    ServiceId::Logger,
-];
 
 /// The seqs of every trajectory segment (trajectory.csv, trajectory.1.csv, ...), per segment.
 fn segments(run: &Path) -> Vec<Vec<u64>> {

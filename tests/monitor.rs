@@ -16,7 +16,7 @@ use trms_contract::monitor::{EpisodeCause, EpisodeView, Snapshot};
 use trms_contract::summary::BridgeSummary;
 use trms_system_tests::{
     bin, finish_run, inject, restarts, run_prefix, serial, service_summary, shm_entries, start_run,
-    trms, RunSummary, Scratch, ServiceId,
+    trms, RunSummary, Scratch, ServiceId, STAGES,
 };
 
 fn text(o: &std::process::Output) -> (String, String) {
@@ -86,13 +86,6 @@ fn bridge_config(dir: &Scratch, port: u16) -> std::path::PathBuf {
 /// segment), and no bad duty reached the rotors. Missing commands are printed, not judged:
 /// on this shared 2-core machine other users' load causes them with or without a monitor
 /// (docs/monitor.md has the measured comparison).
-const STAGES: [ServiceId; 4] = [
-    ServiceId::Plant,
-    ServiceId::Observer,
-    ServiceId::Controller,
-    ServiceId::Logger,
-];
-
 fn assert_loop_untouched(s: &RunSummary, cycles: u64) {
     assert_eq!(s.cycles, cycles, "{s:?}");
     for svc in STAGES {

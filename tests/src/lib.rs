@@ -204,6 +204,14 @@ pub fn service_summary<S: trms_contract::summary::ServiceSummary>(run_dir: &Path
     trms_contract::summary::read(run_dir, 0).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// The services of the loop (the bridge is not one).
+pub const STAGES: [ServiceId; 4] = [
+    ServiceId::Plant,
+    ServiceId::Observer,
+    ServiceId::Controller,
+    ServiceId::Logger,
+];
+
 /// The restarts of `svc` in a run (0 when it never restarted).
 pub fn restarts(s: &RunSummary, svc: ServiceId) -> u32 {
     s.faults.restarts.get(&svc).copied().unwrap_or(0)

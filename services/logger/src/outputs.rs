@@ -84,8 +84,6 @@ pub struct Outputs {
     /// The range of lost ticks still growing (first, last), written when it ends or at the
     /// next flush.
     lost_open: Option<(u64, u64)>,
-    /// Ticks lost so far (over all segments).
-    pub lost_ticks: u64,
     ilog: Option<IntervalLog>,
     quota: Rc<Cell<u64>>,
     /// When a write first failed in this segment.
@@ -163,7 +161,6 @@ impl Outputs {
             health_reports: 0,
             lost,
             lost_open: None,
-            lost_ticks: 0,
             ilog,
             quota,
             failed_at: (!traj_ok || !bin_ok).then_some(now),
@@ -203,7 +200,6 @@ impl Outputs {
         new.binlog_unwritten = self.binlog_unwritten;
         new.health_reports = self.health_reports;
         new.lost_open = self.lost_open.take();
-        new.lost_ticks = self.lost_ticks;
         *self = new;
     }
 
@@ -244,7 +240,6 @@ impl Outputs {
 
     /// A tick that will never be a row: extends the open range or starts a new one.
     pub fn lost(&mut self, k: u64) {
-        self.lost_ticks += 1;
         match &mut self.lost_open {
             Some((_, last)) if k == *last + 1 => *last = k,
             open => {

@@ -227,11 +227,8 @@ pub fn read_trajectory(out: &Path) -> anyhow::Result<(Vec<TrajectoryRow>, u32)> 
             break;
         }
         segments += 1;
-        // A killed logger may leave its last row cut short, possibly right after a comma (then
-        // it even has all its fields): only newline-terminated rows count.
         let text = std::fs::read(&traj)?;
-        let whole = text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
-        let mut rd = csv::Reader::from_reader(&text[..whole]);
+        let mut rd = csv::Reader::from_reader(whole_lines(&text));
         for r in rd.deserialize() {
             match r {
                 Ok(r) => rows.push(r),
@@ -243,9 +240,14 @@ pub fn read_trajectory(out: &Path) -> anyhow::Result<(Vec<TrajectoryRow>, u32)> 
     Ok((rows, segments))
 }
 
+/// A logger file up to its last newline. A killed logger may leave its last line cut short,
+/// possibly right after a comma (then it even has all its fields): only whole lines count.
+fn whole_lines(text: &[u8]) -> &[u8] {
+    &text[..text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1)]
+}
+
 /// The ticks every logger segment said it lost (`lost-ticks.csv`, `lost-ticks.1.csv`, ...),
-/// as inclusive ranges. A killed logger may leave its last line cut short: only whole lines
-/// count.
+/// as inclusive ranges.
 pub fn read_lost_ticks(out: &Path) -> anyhow::Result<Vec<(u64, u64)>> {
     let mut ranges = Vec::new();
     for n in 0.. {
@@ -263,8 +265,7 @@ pub fn read_lost_ticks(out: &Path) -> anyhow::Result<Vec<(u64, u64)>> {
         let Ok(text) = std::fs::read(&path) else {
             continue;
         };
-        let whole = text.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
-        for r in csv::Reader::from_reader(&text[..whole]).deserialize() {
+        for r in csv::Reader::from_reader(whole_lines(&text)).deserialize() {
             let (a, b): (u64, u64) = r.with_context(|| format!("{}", path.display()))?;
             ranges.push((a, b));
         }
