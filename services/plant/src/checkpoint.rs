@@ -25,7 +25,7 @@ use trms_core::gate::{GateCounters, SafeCause};
 use trms_core::model::RateState;
 
 /// How often the checkpoint file is rewritten.
-pub const EVERY: Duration = Duration::from_millis(20);
+pub const EVERY: Duration = Duration::from_millis(10);
 
 const N: usize = 6 + 8 + 2;
 

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use trms_contract::rig::RigSection;
 use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
-use trms_contract::stack::{Mode, StackConfig, Transport, Wait};
+use trms_contract::stack::{Mode, StackConfig, StackSection, Transport, Wait};
 use trms_contract::summary::{Episode, SendStats};
 use trms_contract::topic::ServiceId;
 use trms_core::gate::{Gate, GateConfig, SafeCause};
@@ -181,7 +181,7 @@ fn failing_reads_and_writes_of_the_board_put_the_loop_in_its_safe_state_in_that_
     let v = -10.0 + 2048.0 / 4095.0 * 20.0;
     assert_eq!(m[0].angle, [std::f64::consts::PI / 10.0 * v; 2]);
     assert!(m[0].truth_angle[0].is_nan(), "hardware has no truth");
-    // In the safe state the duties written ramp to zero (5 duty/s: 0.03 in 6 ticks).
+    // In the safe state the duties written ramp to zero at the configured slew.
     let s = seen.lock().unwrap();
     let main: Vec<u32> = s
         .writes
@@ -198,11 +198,17 @@ fn failing_reads_and_writes_of_the_board_put_the_loop_in_its_safe_state_in_that_
         code(0.03),
         "the duty of the failing tick was decided before"
     );
-    assert_eq!(
-        main[107 + 1],
-        ZERO,
-        "ramped to zero within 6 ticks of the entry"
-    );
+    // From the entry on, one slew step a tick until the reads work again (tick 130).
+    let per_tick = StackSection::default().safe_ramp_down_per_s * 1e-3;
+    for j in 0..30 {
+        let want = code((0.03 - j as f64 * per_tick).max(0.0));
+        assert!(
+            main[100 + j + 1].abs_diff(want) <= 1,
+            "tick {}: code {} against {want} on the ramp",
+            100 + j,
+            main[100 + j + 1]
+        );
+    }
     // The last write of both rotors is zero (the loop's finish).
     assert_eq!(s.last_write(1, 0), Some(ZERO));
     assert_eq!(s.last_write(1, 1), Some(ZERO));

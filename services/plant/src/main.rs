@@ -65,6 +65,12 @@ struct Start {
     from: Option<Checkpoint>,
 }
 
+/// How far ahead of now a resumed plant schedules its first tick. What is left to do by then
+/// (checkpoint thread, real-time setup, the loop's state) took 3.7-4.4 ms in four restarts;
+/// every period of lead is one more with the rotors off (the fresh start's 50 periods made
+/// outages the loop could not ride out in its band).
+const RESUME_LEAD_PERIODS: u64 = 10;
+
 fn start_point(cfg: &StackConfig, sc: &Scenario, period_ns: u64) -> Start {
     let resume = (cfg.stack.mode == Mode::Realtime)
         .then(|| checkpoint::load(&cfg.stack.log_dir, &cfg.stack.instance, period_ns, now_ns()))
@@ -79,8 +85,8 @@ fn start_point(cfg: &StackConfig, sc: &Scenario, period_ns: u64) -> Start {
             from: None,
         };
     };
-    // The first tick at least 50 periods from now, on the run's own schedule.
-    let due = now_ns() + 50 * period_ns;
+    // The first tick soon, on the run's own schedule: the rotors are off until then.
+    let due = now_ns() + RESUME_LEAD_PERIODS * period_ns;
     let first = due
         .saturating_sub(c.t0_ns)
         .div_ceil(period_ns)

@@ -249,6 +249,9 @@ fn markdown(eps: &[EpisodeReport], shown: usize) -> String {
 }
 
 #[cfg(test)]
+mod outage;
+
+#[cfg(test)]
 mod tests {
     use super::*;
 

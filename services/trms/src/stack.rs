@@ -13,6 +13,9 @@ use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::topic::ServiceId;
 use trms_runtime::supervision::{Supervisor, Verdict};
 
+/// How often the supervisor looks for a dead service.
+const POLL: Duration = Duration::from_millis(2);
+
 /// The service binaries are installed next to `trms`.
 pub fn service_bin(s: ServiceId) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("own executable path")?;
@@ -201,7 +204,9 @@ impl Stack {
                 }
             }
             watch.tick();
-            std::thread::sleep(Duration::from_millis(10));
+            // A dead plant leaves the rotors off until its successor ticks: every ms of
+            // polling is one more (a few `waitpid`s per poll cost nothing).
+            std::thread::sleep(POLL);
         }
     }
 

@@ -128,7 +128,8 @@ pub struct Supervision {
     /// Restarts allowed per service within `window_s`; one more ends the run.
     pub max_restarts: u32,
     pub window_s: u64,
-    /// Pause before a restart, ms.
+    /// Pause before a restart, ms: short, because a dead plant leaves the rotors off until
+    /// its successor ticks (a crash loop still ends at `max_restarts`).
     pub backoff_ms: u64,
 }
 
@@ -137,7 +138,7 @@ impl Default for Supervision {
         Self {
             max_restarts: 20,
             window_s: 60,
-            backoff_ms: 20,
+            backoff_ms: 5,
         }
     }
 }
@@ -183,9 +184,13 @@ pub struct StackSection {
     pub lockstep_timeout_ms: u64,
     /// Consecutive ticks without a valid command before the plant enters its safe state.
     pub max_missed_commands: u32,
-    /// Slew rate back from the safe state to fresh commands, duty per s.
+    /// Slew rate back from the safe state to fresh commands, duty per s: a ramp, not a step
+    /// (a restarted plant starts at zero), short against the main rotor's 1.43 s lag, which
+    /// has the thrust to rebuild.
     pub safe_ramp_per_s: f64,
-    /// Slew rate of the rotors to zero in the safe state, duty per s.
+    /// Slew rate of the rotors to zero in the safe state, duty per s: slow enough that an
+    /// outage of a restarted or stopped service (0.1-0.4 s) leaves the beam in its band, yet
+    /// the main rotor is down to a tenth of its hover input 0.84 s later than after a step.
     pub safe_ramp_down_per_s: f64,
     /// Deadline budgets per stage, us; each histogram counts the samples over its budget.
     pub deadlines_us: Deadlines,
@@ -223,8 +228,8 @@ impl Default for StackSection {
             // 2 duty/s was measured to delay recovery after a controller restart by up to
             // 1.5-3.2 s in 1 of ~14 episodes (the beam falls while the duty climbs back);
             // 5 duty/s gave 0 s in all 33 episodes of three 10-kill runs.
-            safe_ramp_per_s: 5.0,
-            safe_ramp_down_per_s: 5.0,
+            safe_ramp_per_s: 20.0,
+            safe_ramp_down_per_s: 0.5,
             deadlines_us: Deadlines::default(),
             rt_priority: 0,
             cpu: -1,

@@ -213,9 +213,41 @@ pub struct Observer {
     prev_accel: Axes<f64>,
     smdo: Smdo,
     initialized: bool,
-    /// The rotor states carried across a gap by [`Observer::restart_after_gap`], for the
+    /// The gap [`Observer::restart_after_gap`] carries the rotor states across, for the
     /// first tick after it.
-    carried_rotor: Option<Axes<f64>>,
+    gap: Option<Gap>,
+}
+
+/// Where the rotors were when the measurements stopped: their states and the duty applied at
+/// the last tick before the gap, and how many ticks it lasted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Gap {
+    rotor: Axes<f64>,
+    duty: Axes<f64>,
+    missed: u64,
+}
+
+impl Gap {
+    /// The rotor states at the first tick after the gap, whose applied duty is `after`: the
+    /// exact lag (`decay` per tick) through the duty applied before the gap, then a straight
+    /// line to `after`, which is the safe state's ramp the plant applied in the meantime.
+    fn across(&self, after: Axes<f64>, decay: Axes<f64>) -> Axes<f64> {
+        // Inputs u_j = d0 + s j over the intervals j = 0..n, s = (d1 - d0) / n:
+        // x_n = a^n x0 + d0 (1 - a^n) + s (1 - a) ((n - 1) S0 - S1), with S0 = sum a^m and
+        // S1 = sum m a^m over m = 0..n-1.
+        let n = self.missed as f64 + 1.0;
+        let one = |x0: f64, d0: f64, d1: f64, a: f64| {
+            let an = a.powf(n);
+            let s0 = (1.0 - an) / (1.0 - a);
+            let s1 = a * (1.0 - n * a.powf(n - 1.0) + (n - 1.0) * an) / ((1.0 - a) * (1.0 - a));
+            let s = (d1 - d0) / n;
+            an * x0 + d0 * (1.0 - an) + s * (1.0 - a) * ((n - 1.0) * s0 - s1)
+        };
+        Axes::new(
+            one(self.rotor.h, self.duty.h, after.h, decay.h),
+            one(self.rotor.v, self.duty.v, after.v, decay.v),
+        )
+    }
 }
 
 impl Observer {
@@ -242,7 +274,7 @@ impl Observer {
             prev_thrust: Axes::splat(0.0),
             prev_accel: Axes::splat(0.0),
             initialized: false,
-            carried_rotor: None,
+            gap: None,
         })
     }
 
@@ -256,7 +288,9 @@ impl Observer {
         } else {
             Axes::splat(0.0)
         };
-        self.rotor = self.carried_rotor.take().unwrap_or(m.applied_duty);
+        self.rotor = self.gap.take().map_or(m.applied_duty, |g| {
+            g.across(m.applied_duty, self.rotor_decay)
+        });
         self.prev_duty = m.applied_duty;
         self.prev_thrust = self.model.thrust(self.rotor);
         let f1 = self.model.f1(m.angle, rate, self.rotor);
@@ -305,24 +339,27 @@ impl Observer {
     /// does.
     pub fn restart(&mut self) {
         self.initialized = false;
-        self.carried_rotor = None;
+        self.gap = None;
     }
 
     /// After a gap of `missed` ticks without a measurement (the plant restarted, its sensor
     /// failed, this observer was stopped): forgets the state as [`Observer::restart`] does,
     /// except the rotor states, which are carried across the gap. Whatever the gap's cause,
     /// the plant was in its safe state through it (no measurement, or no estimate and so no
-    /// command), its rotors ramped to zero; the rotors themselves slow down only through
-    /// their lag. Restarted at the duty applied after the gap (the safe state's zero, the ramp
-    /// out), the rotor states said the main rotor had stopped when, 0.3 s into a 1.43 s lag,
-    /// it still had 80 % of its input; the plan then started from a falling beam and drove
-    /// it 0.5 rad down (a soak's sensor-read faults: 12 s to settle).
+    /// command), ramping the duty down from the one before the gap to the one after it; the
+    /// rotors follow that ramp only through their lag. Restarted at the duty applied after
+    /// the gap, the rotor states said the main rotor had slowed when, 0.3 s into a 1.43 s lag,
+    /// it still had 80 % of its input; the plan then started from a falling beam and drove it
+    /// 0.5 rad down (a soak's sensor-read faults: 12 s to settle). A restarted plant's gap
+    /// (its rig's watchdog cut the rotors at once) is taken as the same ramp, which
+    /// overstates the main rotor by about 0.03 after a 120 ms restart.
     pub fn restart_after_gap(&mut self, missed: u64) {
         if self.initialized {
-            // The last known duty over the first interval, then zero.
-            let next = self.rotor.zip(self.rotor_decay, |x, a| a * x)
-                + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
-            self.carried_rotor = Some(next.zip(self.rotor_decay, |x, a| x * a.powf(missed as f64)));
+            self.gap = Some(Gap {
+                rotor: self.rotor,
+                duty: self.prev_duty,
+                missed,
+            });
         }
         self.initialized = false;
     }
@@ -526,39 +563,58 @@ mod tests {
         assert!((last.rotor.h - want.h).abs() < 1e-12 && (last.rotor.v - want.v).abs() < 1e-12);
     }
 
-    /// Across a gap the rotors decay through their lag from where they were (the plant's safe
-    /// state applies zero): the same states as stepping through the gap with zero duty. A new
-    /// start has nothing to carry and takes the duty applied now.
+    /// Across a gap the rotors follow the safe state's ramp from the duty before it to the
+    /// duty after it through their lag: the same states as stepping through the gap with that
+    /// ramp. A new start has nothing to carry and takes the duty applied now.
     #[test]
     fn a_gap_carries_the_rotor_states_through_their_lag() {
         let model = Model::default();
         let new = || Observer::new(model, ObserverConfig::default(), 1e-3).unwrap();
-        let hover = Measurement {
-            applied_duty: Axes::new(0.1, 0.8),
+        let duty = |h: f64, v: f64| Measurement {
+            applied_duty: Axes::new(h, v),
             ..Measurement::default()
         };
+        let hover = duty(0.1, 0.8);
         let (mut through, mut gapped) = (new(), new());
         for _ in 0..5000 {
             through.step(&hover, None);
             gapped.step(&hover, None);
         }
-        // 300 ticks without a measurement; the plant applied zero over them.
-        let off = Measurement::default();
+        // 300 ticks without a measurement; the plant ramped 0.8 down to 0.65 (0.5 duty/s).
+        let ramp = |j: f64| duty(0.1 - 0.1 * j / 301.0, 0.8 - 0.15 * j / 301.0);
         let mut want = Estimate::default();
-        for _ in 0..301 {
-            want = through.step(&off, None);
+        for j in 1..=301 {
+            want = through.step(&ramp(j as f64), None);
         }
         gapped.restart_after_gap(300);
+        let after = ramp(301.0);
+        let got = gapped.step(&after, None);
+        assert!(
+            (got.rotor.v - want.rotor.v).abs() < 1e-9,
+            "{got:?} vs {want:?}"
+        );
+        assert!(
+            (got.rotor.h - want.rotor.h).abs() < 1e-9,
+            "{got:?} vs {want:?}"
+        );
+        assert!(
+            got.rotor.v > after.applied_duty.v + 0.02,
+            "lagging the ramp: {got:?}"
+        );
+        // No tick missed: one interval of the duty before, as a step would.
+        let (mut through, mut gapped) = (new(), new());
+        for _ in 0..5000 {
+            through.step(&hover, None);
+            gapped.step(&hover, None);
+        }
+        let off = Measurement::default();
+        let want = through.step(&off, None);
+        gapped.restart_after_gap(0);
         let got = gapped.step(&off, None);
         assert!(
-            (got.rotor.v - want.rotor.v).abs() < 1e-12,
+            (got.rotor - want.rotor).map(f64::abs).v < 1e-12,
             "{got:?} vs {want:?}"
         );
-        assert!(
-            (got.rotor.h - want.rotor.h).abs() < 1e-12,
-            "{got:?} vs {want:?}"
-        );
-        assert!(got.rotor.v > 0.6, "the main rotor still turns: {got:?}");
         // Restarted as a new process: the duty applied now.
         let mut fresh = new();
         fresh.step(&hover, None);
