@@ -141,11 +141,12 @@ fn another_user_can_neither_watch_nor_command_nor_signal_the_stack() {
     }
     let s = finish_run(g);
     // Nothing of nobody's reached the plant: none of their 400 NaN and out-of-range commands
-    // (each would count as invalid), not their 200 stale ones (the plant's own controller,
-    // late on a loaded machine, may add a few stale ones of its own: far fewer), no restart.
+    // (each would count as invalid), and no command on the topic but the controller's (the
+    // logger records every one; the plant's stale count cannot tell: its own controller,
+    // late on a stalling VM, sent 50-228 stale ones in single runs), no restart.
     let f = &s.faults;
     assert_eq!(f.invalid_commands_rejected, 0, "{f:?}");
-    assert!(f.stale_commands_rejected < 50, "{f:?}");
+    assert_eq!(foreign_commands(&run.join("samples.bin")), 0);
     assert_eq!(f.invalid_commands_applied, 0);
     assert!(f.restarts.values().all(|n| *n == 0), "{:?}", f.restarts);
     assert!(
@@ -153,4 +154,23 @@ fn another_user_can_neither_watch_nor_command_nor_signal_the_stack() {
         "{:?}",
         shm_entries(&prefix)
     );
+}
+
+/// Commands in the run's sample log that the stack's controller did not compute.
+fn foreign_commands(log: &Path) -> u64 {
+    let file = std::fs::File::open(log).unwrap();
+    let mut foreign = 0;
+    let mut commands = 0;
+    trms_contract::binlog::read_all(std::io::BufReader::new(file), |f| {
+        if let trms_contract::binlog::Frame::Command(c) = f {
+            commands += 1;
+            foreign += u64::from(!c.stamp.is_end_of_run() && !c.from_controller());
+        }
+    })
+    .unwrap();
+    assert!(
+        commands > 1000,
+        "the log holds the run's commands: {commands}"
+    );
+    foreign
 }

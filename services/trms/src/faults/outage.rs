@@ -14,13 +14,13 @@ use trms_contract::stack::StackSection;
 use trms_contract::summary::Episode;
 use trms_core::axes::Axes;
 use trms_core::config::Config;
-use trms_core::control::{Command, LawKind};
+use trms_core::control::{Command, Controller, LawKind};
 use trms_core::gate::{Gate, GateConfig, GateEvent};
-use trms_core::observer::Estimate;
+use trms_core::observer::{Estimate, Observer};
 use trms_core::plant::{Plant, Sensor};
 use trms_core::reference::RefSample;
 use trms_core::scenario::{Scenario, ScenarioName};
-use trms_core::sim::{build_loop, TickRecord, TrajectoryRow};
+use trms_core::sim::{build_loop, build_observer, TickRecord, TrajectoryRow};
 
 /// When the outage starts: 3 s of band before it, a hold the loop has settled into.
 const FAULT_TICK: u64 = 20_000;
@@ -50,8 +50,69 @@ enum Stopped {
     PlantKilled,
 }
 
-/// `stabilize` with no command over `outage` ticks from [`FAULT_TICK`], then 5 s more; the
-/// trajectory and the gate's episodes, as a run's logger and plant record them.
+/// The stages and the gate of the in-process loop.
+struct Stages {
+    gate_cfg: GateConfig,
+    gate: Gate,
+    observer: Observer,
+    controller: Controller,
+    /// Command k-1, for the plant's tick k.
+    sent: Option<Command>,
+}
+
+impl Stages {
+    /// The stopped service is back after `outage` ticks, as the stack brings it back.
+    fn come_back(&mut self, stopped: Stopped, outage: u64, cfg: &Config) {
+        // A gap in the estimates longer than the stage's limit restarts the controller.
+        let gap = outage > trms_runtime::stage::GAP_RESTART_TICKS;
+        match stopped {
+            Stopped::Controller => {}
+            Stopped::Observer => self.observer.restart_after_gap(outage),
+            Stopped::ObserverKilled => {
+                self.observer = build_observer(cfg).unwrap();
+                if gap {
+                    self.controller.restart();
+                }
+            }
+            Stopped::PlantKilled => {
+                // The new process: safe until fresh commands, its counters resumed.
+                self.gate = Gate::resumed(self.gate_cfg, *self.gate.counters());
+                self.sent = None;
+                self.observer.restart_after_gap(outage);
+                if gap {
+                    self.controller.restart();
+                }
+            }
+        }
+    }
+}
+
+/// What the plant records of a gate's event.
+fn record(episodes: &mut Vec<Episode>, event: Option<GateEvent>) {
+    match event {
+        Some(GateEvent::Entered {
+            cause,
+            tick,
+            last_valid_tick,
+            detection_ticks,
+        }) => episodes.push(Episode {
+            last_valid_tick,
+            entry_tick: tick,
+            detection_ticks,
+            exit_tick: None,
+            cause,
+        }),
+        Some(GateEvent::Left { tick, .. }) => {
+            if let Some(e) = episodes.last_mut() {
+                e.exit_tick = Some(tick);
+            }
+        }
+        None => {}
+    }
+}
+
+/// `stabilize` with `stopped` out over `outage` ticks from [`FAULT_TICK`], then 5 s more;
+/// the trajectory and the gate's episodes, as a run's logger and plant record them.
 fn outage_run(
     gate: GateConfig,
     stopped: Stopped,
@@ -60,75 +121,50 @@ fn outage_run(
     let cfg = Config::default();
     let model = cfg.model().unwrap();
     let scenario = Scenario::new(ScenarioName::Stabilize, &model);
-    let (mut observer, mut controller) = build_loop(&cfg, &scenario, LawKind::SmdoSmc).unwrap();
+    let (observer, controller) = build_loop(&cfg, &scenario, LawKind::SmdoSmc).unwrap();
     let dt = cfg.loop_.dt();
     let substep = dt / f64::from(cfg.loop_.plant_substeps);
     let mut plant = Plant::new(model, &scenario.x0, scenario.faults, substep);
     let mut sensor = Sensor::new(cfg.sensor);
-    let gate_cfg = gate;
-    let mut gate = Gate::new(gate);
-    let (mut rows, mut episodes) = (Vec::new(), Vec::<Episode>::new());
-    let mut sent: Option<Command> = None;
+    let mut st = Stages {
+        gate_cfg: gate,
+        gate: Gate::new(gate),
+        observer,
+        controller,
+        sent: None,
+    };
+    let (start, end) = (FAULT_TICK, FAULT_TICK + outage);
+    let (mut rows, mut episodes) = (Vec::new(), Vec::new());
     let mut last: Option<(RefSample, Command)> = None;
     let mut estimate = Estimate::default();
-    for k in 0..FAULT_TICK + outage + 5_000 {
-        // Tick k applies command k-1, if the controller sent it.
-        gate.begin(k.wrapping_sub(1));
-        if let Some(c) = sent.take() {
-            gate.offer(k - 1, c.duty);
+    for k in 0..end + 5_000 {
+        let out = (start..end).contains(&k);
+        if k == end {
+            st.come_back(stopped, outage, &cfg);
         }
-        let decision = gate.decide(k);
-        match decision.event {
-            Some(GateEvent::Entered {
-                cause,
-                tick,
-                last_valid_tick,
-                detection_ticks,
-            }) => episodes.push(Episode {
-                last_valid_tick,
-                entry_tick: tick,
-                detection_ticks,
-                exit_tick: None,
-                cause,
-            }),
-            Some(GateEvent::Left { tick, .. }) => {
-                episodes.last_mut().unwrap().exit_tick = Some(tick)
-            }
-            None => {}
+        // Tick k applies command k-1, if the controller sent it. (While the plant is dead
+        // its gate goes on counting misses: its safe-state entry stands for the restart's
+        // outage, which the soak pairs with the kill the same way.)
+        st.gate.begin(k.wrapping_sub(1));
+        if let Some(c) = st.sent.take() {
+            st.gate.offer(k - 1, c.duty);
         }
-        let plant_out =
-            stopped == Stopped::PlantKilled && (FAULT_TICK..FAULT_TICK + outage).contains(&k);
-        if stopped == Stopped::PlantKilled && k == FAULT_TICK + outage {
-            gate = Gate::resumed(gate_cfg, *gate.counters());
-            sent = None;
-            observer.restart_after_gap(outage);
-            if outage > trms_runtime::stage::GAP_RESTART_TICKS {
-                controller.restart();
-            }
-        }
-        let applied = if plant_out {
+        let decision = st.gate.decide(k);
+        record(&mut episodes, decision.event);
+        // A dead plant drives nothing: its rig's watchdog holds the rotors at zero.
+        let applied = if out && stopped == Stopped::PlantKilled {
             Axes::splat(0.0)
         } else {
             decision.duty
         };
         let truth = plant.state();
         let measurement = sensor.measure(&truth, applied);
-        let out = (FAULT_TICK..FAULT_TICK + outage).contains(&k);
-        if stopped == Stopped::Observer && k == FAULT_TICK + outage {
-            observer.restart_after_gap(outage);
-        }
-        if stopped == Stopped::ObserverKilled && k == FAULT_TICK + outage {
-            observer = trms_core::sim::build_observer(&cfg).unwrap();
-            if outage > trms_runtime::stage::GAP_RESTART_TICKS {
-                controller.restart();
-            }
-        }
         if !(out && stopped != Stopped::Controller) {
-            estimate = observer.step(&measurement, last.map(|(_, c)| c.delta1));
+            estimate = st.observer.step(&measurement, last.map(|(_, c)| c.delta1));
         }
         if !out {
-            let (r, c) = controller.step(k, &estimate);
-            (sent, last) = (Some(c), Some((r, c)));
+            let (r, c) = st.controller.step(k, &estimate);
+            (st.sent, last) = (Some(c), Some((r, c)));
         }
         let (reference, command) = last.unwrap();
         rows.push(TrajectoryRow::from(&TickRecord {
