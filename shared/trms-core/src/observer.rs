@@ -352,7 +352,7 @@ impl Observer {
     /// it still had 80 % of its input; the plan then started from a falling beam and drove it
     /// 0.5 rad down (a soak's sensor-read faults: 12 s to settle). A restarted plant's gap
     /// (its rig's watchdog cut the rotors at once) is taken as the same ramp, which
-    /// overstates the main rotor by about 0.03 after a 120 ms restart.
+    /// overstates the main rotor by about 0.015-0.02 after a 50-70 ms restart.
     pub fn restart_after_gap(&mut self, missed: u64) {
         if self.initialized {
             self.gap = Some(Gap {
