@@ -56,15 +56,26 @@ impl<const N: usize> BoxQp<N> {
 
     /// Objective at `z`.
     pub fn objective(&self, z: &[f64; N]) -> f64 {
+        let hz = self.h_times(z, [0.0; N]);
         let mut f = 0.0;
         for i in 0..N {
-            let mut hz = 0.0;
-            for j in 0..N {
-                hz += self.h[i][j] * z[j];
-            }
-            f += z[i] * (0.5 * hz + self.g[i]);
+            f += z[i] * (0.5 * hz[i] + self.g[i]);
         }
         f
+    }
+
+    /// `acc + H z`, each row summed in the order of `j`. Column by column (an update of all
+    /// rows at once, which vectorises): `H` is symmetric, so column `j` is row `j`, and the
+    /// result is bit for bit the row-by-row dot products'.
+    #[inline]
+    fn h_times(&self, z: &[f64; N], mut acc: [f64; N]) -> [f64; N] {
+        for j in 0..N {
+            let zj = z[j];
+            for (a, h) in acc.iter_mut().zip(&self.h[j]) {
+                *a += h * zj;
+            }
+        }
+        acc
     }
 
     /// One projected Newton iteration.
@@ -72,14 +83,7 @@ impl<const N: usize> BoxQp<N> {
         if self.done {
             return;
         }
-        let mut grad = [0.0; N];
-        for (i, gr) in grad.iter_mut().enumerate() {
-            let mut s = self.g[i];
-            for j in 0..N {
-                s += self.h[i][j] * self.z[j];
-            }
-            *gr = s;
-        }
+        let grad = self.h_times(&self.z, self.g);
         // The free set: variables not held at a bound by their gradient.
         let mut nf = 0;
         for i in 0..N {
@@ -175,6 +179,29 @@ mod tests {
         assert!((q.z[0] - 0.75).abs() < 1e-9, "{:?}", q.z);
         assert_eq!(q.z[1], -1.0);
         assert_eq!(q.z[2], 2.0);
+    }
+
+    /// `H z` column by column is bit for bit the row-by-row dot products.
+    #[test]
+    fn h_times_is_the_row_dot_products_bit_for_bit() {
+        let mut q = BoxQp::<5>::default();
+        for i in 0..5 {
+            for j in i..5 {
+                let v = ((i * 7 + j * 3) as f64).sin() / 3.0 + if i == j { 2.0 } else { 0.0 };
+                q.h[i][j] = v;
+                q.h[j][i] = v;
+            }
+            q.g[i] = (i as f64).cos();
+        }
+        let z: [f64; 5] = std::array::from_fn(|i| 0.1 * i as f64 - 0.17);
+        let got = q.h_times(&z, q.g);
+        for i in 0..5 {
+            let mut s = q.g[i];
+            for j in 0..5 {
+                s += q.h[i][j] * z[j];
+            }
+            assert_eq!(got[i].to_bits(), s.to_bits(), "row {i}");
+        }
     }
 
     #[test]

@@ -387,15 +387,25 @@ impl Solve {
     }
 
     /// Rows `from..from + HESSIAN_ROWS_PER_UNIT` of `M' W M` (and their mirror).
+    ///
+    /// Row by row of `M` (an update of the whole Hessian row at once, which vectorises),
+    /// skipping the rows where knot `i` has no effect yet: each sum still adds its terms in
+    /// the order of `r`, and a skipped term is an exact zero, so the result is bit for bit
+    /// the plain triple loop's.
     fn hessian_rows(&mut self, from: usize) {
         for i in from..(from + HESSIAN_ROWS_PER_UNIT).min(NV) {
-            for j in i..NV {
-                let mut h = 0.0;
-                for r in 0..2 * BLOCKS {
-                    h += self.w[r] * self.m[r][i] * self.m[r][j];
+            let mut row = [0.0; NV];
+            for r in 0..2 * BLOCKS {
+                let wm = self.w[r] * self.m[r][i];
+                if wm != 0.0 {
+                    for (h, m) in row[i..].iter_mut().zip(&self.m[r][i..]) {
+                        *h += wm * m;
+                    }
                 }
-                self.qp.h[i][j] = h;
-                self.qp.h[j][i] = h;
+            }
+            for j in i..NV {
+                self.qp.h[i][j] = row[j];
+                self.qp.h[j][i] = row[j];
             }
         }
     }
@@ -460,6 +470,49 @@ mod tests {
         // Shifting by one block keeps a ramp's values.
         let s = shift(u0, &z);
         assert!((s[6].h - duty_at(9, u0, &z).h).abs() < 1e-12);
+    }
+
+    /// The Hessian, formed row by row of `M` with the zero rows skipped, is bit for bit the
+    /// plain `sum_r w_r m_ri m_rj` in the order of `r`.
+    #[test]
+    fn the_hessian_is_the_plain_sum_bit_for_bit() {
+        let model = Model::default();
+        let wts = Weights {
+            angle: Axes::new(4.0, 1.0),
+            duty_rate: Axes::new(4.0, 10.0),
+            angle_floor_rad: 0.02,
+            duty_floor: 0.05,
+            duty_min: Axes::new(-0.65, -1.0),
+            duty_max: Axes::new(0.7, 1.0),
+            qp_iterations: 0,
+        };
+        let z: [Axes<f64>; NK] = std::array::from_fn(|i| Axes::new(0.1 - 0.02 * i as f64, 0.7));
+        let seg = Segment::Hold {
+            level_rad: Axes::new(0.3, 0.1),
+        };
+        let mut sv = Solve::new(0.1);
+        let x0 = [0.0, -0.3, 0.0, 0.0, 0.1, 0.6];
+        sv.begin(
+            x0,
+            (Axes::new(0.1, 0.6), Axes::new(0.1, 0.65)),
+            z,
+            (0.0, seg),
+            Axes::splat(0.0),
+        );
+        while sv.stage != Stage::Gradient {
+            sv.unit(&model, &wts);
+        }
+        // Knots after the first have no effect on the first boundaries: rows are skipped.
+        assert_eq!(sv.m[0][NV - 1], 0.0);
+        for i in 0..NV {
+            for j in 0..NV {
+                let mut h = 0.0;
+                for r in 0..2 * BLOCKS {
+                    h += sv.w[r] * sv.m[r][i.min(j)] * sv.m[r][i.max(j)];
+                }
+                assert_eq!(sv.qp.h[i][j].to_bits(), h.to_bits(), "({i}, {j})");
+            }
+        }
     }
 
     /// The discretised sensitivities agree with finite differences of the simulation.
