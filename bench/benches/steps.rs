@@ -1,10 +1,14 @@
 //! Micro-benchmarks of every step function of the control core, and whole-scenario
 //! throughput. The SMDO-SMC benches run the default configuration, so they include the
 //! planner's per-tick work (one unit of its optimisation and one step of its model), averaged
-//! over the ticks criterion runs; `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`; criterion reports medians with
-//! confidence intervals in `target/criterion/`.
+//! over the ticks criterion runs; `loop_thread_cpu_per_tick_plan_worker` runs that
+//! optimisation on the planner's worker thread, as the controller service does;
+//! `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`; criterion reports medians with confidence
+//! intervals in `target/criterion/`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use nix::time::{clock_gettime, ClockId};
+use std::time::Duration;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::levant::{Levant1, Levant2};
@@ -86,6 +90,31 @@ fn observer_controller(c: &mut Criterion) {
             ctl.step(k, &e)
         })
     });
+    // The loop thread's CPU time per tick, with the planner's iterations inline and on its
+    // worker thread (as the controller service runs them). CPU time, not wall time: ticked
+    // back to back, a block lasts ~0.3 ms instead of 100 ms, the worker is often still at its
+    // iteration when the block ends, and the loop sleeps for it, which the stack's ticks
+    // 1 ms apart never need.
+    for worker in [false, true] {
+        let (mut o, mut c2) = build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+        if worker {
+            c2.solve_plan_on_worker().unwrap();
+        }
+        o.step(&m, None);
+        let name = if worker { "worker" } else { "inline" };
+        c.bench_function(&format!("loop_thread_cpu_per_tick_plan_{name}"), |b| {
+            b.iter_custom(|iters| {
+                let t0 = thread_cpu();
+                for _ in 0..iters {
+                    k += 1;
+                    m.angle.h = 1e-4 * (k % 100) as f64;
+                    let e = o.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
+                    black_box(c2.step(k, &e));
+                }
+                thread_cpu() - t0
+            })
+        });
+    }
     // The paper's law (no plan, Levant rates) in the same session, as the baseline.
     let paper = cfg.with_paper_law();
     let (mut pobs, mut pctl) = build_loop(&paper, &sc, LawKind::SmdoSmc).unwrap();
@@ -107,6 +136,12 @@ fn observer_controller(c: &mut Criterion) {
             })
         });
     }
+}
+
+/// This thread's CPU time.
+fn thread_cpu() -> Duration {
+    let t = clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID).expect("thread CPU clock");
+    Duration::new(t.tv_sec() as u64, t.tv_nsec() as u32)
 }
 
 fn scenario(c: &mut Criterion) {

@@ -7,6 +7,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 use trms_contract::samples::{CommandV2, EstimateV2, Stamp};
+use trms_contract::stack::PlanSolve;
 use trms_contract::summary::ControllerSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::control::LawKind;
@@ -42,6 +43,12 @@ fn run() -> i32 {
     let model = cfg.core.model().or_exit(exit::CONFIG);
     let sc = Scenario::new(a.scenario, &model);
     let (_, mut ctl) = build_loop(&cfg.core, &sc, a.controller).or_exit(exit::CONFIG);
+    // Before the loop thread turns real-time: the worker keeps SCHED_OTHER.
+    if cfg.stack.plan_solve == PlanSolve::Worker {
+        if let Err(e) = ctl.solve_plan_on_worker() {
+            eprintln!("warning: no planner thread ({e}); planning on the loop thread");
+        }
+    }
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Controller)).or_exit(exit::IPC);
     let mut svc = StageService::<EstimateV2, CommandV2>::open(
         ports,

@@ -63,6 +63,23 @@ impl Wait {
     }
 }
 
+/// Where the controller runs its planner's optimisation. The commands are the same bit for
+/// bit either way (`trms_core::plan::runner`); the choice is where the cost lands.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlanSolve {
+    /// Whole iterations on a worker thread of the controller process, spawned before the
+    /// loop thread turns real-time (so SCHED_OTHER, not pinned): about 0.1 ms of another
+    /// core's time per plan block, none of it in the loop's tick.
+    #[default]
+    Worker,
+    /// One unit of the iteration per tick on the loop thread: no second thread, a costlier
+    /// and more uneven tick.
+    Inline,
+}
+
 /// How samples travel between the processes.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum,
@@ -178,6 +195,8 @@ pub struct StackSection {
     pub wait_for_peers_ms: u64,
     /// Waiting strategy of the plant's tick start and of every stage's input.
     pub wait: Wait,
+    /// Where the controller runs its planner's optimisation (worker thread or loop thread).
+    pub plan_solve: PlanSolve,
     /// Spin phase of the hybrid strategy (and of timed before it has learned), us.
     pub spin_us: u64,
     /// Lockstep: how long the plant waits for a command before counting it missing, ms.
@@ -222,6 +241,7 @@ impl Default for StackSection {
             extra_subscribers: 0,
             wait_for_peers_ms: 10_000,
             wait: Wait::Block,
+            plan_solve: PlanSolve::Worker,
             spin_us: 50,
             lockstep_timeout_ms: 1000,
             max_missed_commands: 3,

@@ -10,7 +10,7 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
 use trms_contract::run::{RunSummary, STACK_FILE};
-use trms_contract::stack::StackConfig;
+use trms_contract::stack::{PlanSolve, StackConfig};
 use trms_contract::summary::read_json;
 use trms_core::control::LawKind;
 use trms_core::scenario::{Scenario, ScenarioName};
@@ -85,7 +85,13 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
     let log = replay::load(&a.run)?;
     let model = cfg.core.model()?;
     let sc = Scenario::new(scenario, &model);
-    let (obs, ctl) = trms_core::sim::build_loop(&cfg.core, &sc, law)?;
+    let (obs, mut ctl) = trms_core::sim::build_loop(&cfg.core, &sc, law)?;
+    // The planner's iterations on a second core, as the stack's controller runs them (the
+    // same commands either way): replay is then bound by the loop's own per-tick work.
+    if cfg.stack.plan_solve == PlanSolve::Worker {
+        ctl.solve_plan_on_worker()
+            .context("starting the planner's worker thread")?;
+    }
     let dt = cfg.core.loop_.dt();
     let out = replay::replay(&log, obs, ctl, dt, what_if);
     let replay_s = t0.elapsed().as_secs_f64();

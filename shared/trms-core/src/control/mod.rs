@@ -101,7 +101,7 @@ impl ControlLaw {
 
 /// A law with its reference (and, optionally, the plan that replaces the prefiltered
 /// reference and feeds its duty forward): the whole controller of one tick.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Controller {
     pub reference: ReferenceGenerator,
     pub law: ControlLaw,
@@ -126,6 +126,15 @@ impl Controller {
     pub fn with_planner(mut self, planner: Planner) -> Self {
         self.planner = Some(planner);
         self
+    }
+
+    /// Runs the planner's optimisation on a worker thread (see [`Planner::solve_on_worker`]):
+    /// the same commands bit for bit, a cheaper tick. Without a planner, nothing to do.
+    pub fn solve_plan_on_worker(&mut self) -> std::io::Result<()> {
+        match &mut self.planner {
+            Some(p) => p.solve_on_worker(),
+            None => Ok(()),
+        }
     }
 
     pub fn has_planner(&self) -> bool {

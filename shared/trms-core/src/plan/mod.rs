@@ -18,14 +18,16 @@
 //! thread, no clock, no allocation.
 
 pub mod qp;
+pub mod runner;
 pub mod solve;
 
 use crate::axes::Axes;
 use crate::control::{ActuatorLimits, ThrustMap};
 use crate::model::{Model, PlantInputs, RateState};
 use crate::reference::Segment;
+use runner::{SolveRunner, Worker};
 use serde::{Deserialize, Serialize};
-use solve::{duty_at, shift, Solve, Weights, KNOTS, NK, SETUP_UNITS};
+use solve::{duty_at, shift, Weights, KNOTS, NK, SETUP_UNITS};
 
 /// The `[plan]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -106,7 +108,7 @@ pub struct PlanSample {
 }
 
 /// The planner of one loop.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Planner {
     model: Model,
     map: ThrustMap,
@@ -133,7 +135,7 @@ pub struct Planner {
     last_start_k: u64,
     /// The plan's angles at the last tick sampled.
     last_angle: Axes<f64>,
-    solve: Box<Solve>,
+    solve: SolveRunner,
     started: bool,
 }
 
@@ -170,9 +172,26 @@ impl Planner {
             resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
             last_start_k: 0,
             last_angle: Axes::splat(0.0),
-            solve: Box::new(Solve::new(block_ticks as f64 * dt)),
+            solve: SolveRunner::inline(block_ticks as f64 * dt),
             started: false,
         }
+    }
+
+    /// Runs the optimisation's iterations on a worker thread of their own instead of one unit
+    /// per tick on the caller's: the same plan bit for bit, at a fraction of the per-tick
+    /// cost (see [`runner`]). Spawn it before the loop thread turns real-time: the worker
+    /// inherits the caller's scheduling.
+    pub fn solve_on_worker(&mut self) -> std::io::Result<()> {
+        if let SolveRunner::Inline(solve) = &self.solve {
+            // The iteration in progress moves over and continues where it was.
+            let worker = Worker::spawn((**solve).clone(), self.model, self.weights)?;
+            self.solve = SolveRunner::Worker(worker);
+        }
+        Ok(())
+    }
+
+    fn block_s(&self) -> f64 {
+        self.block_ticks as f64 * self.dt
     }
 
     /// Forgets the plan: the next [`Planner::sample`] starts one from its estimate.
@@ -185,7 +204,7 @@ impl Planner {
         // Everything a fresh planner would have: a restarted controller (after a gap) must
         // plan exactly as a new process does, or a replay of the run could not follow it.
         self.load = Axes::splat(0.0);
-        *self.solve = Solve::new(self.block_ticks as f64 * self.dt);
+        self.solve.clear(self.block_s());
         self.x = self.model.momentum_state(state).to_array();
         self.next_k = k;
         self.u_next = self.limits_clamp(duty);
@@ -268,7 +287,7 @@ impl Planner {
     /// One unit of the running iteration, then the plan state one tick on.
     fn tick_after_sample(&mut self) {
         let k = self.next_k;
-        self.solve.unit(&self.model, &self.weights);
+        self.solve.tick(&self.model, &self.weights);
         let ramp = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
         self.x = solve::simulate_block(&self.model, &self.x, ramp, self.load, self.dt, 1);
         self.next_k = k + 1;
@@ -283,11 +302,7 @@ impl Planner {
 
     /// A block ends: its iteration's knots become the plan.
     fn adopt(&mut self, k: u64) {
-        let z = if self.solve.is_ready() {
-            self.solve.result()
-        } else {
-            self.z
-        };
+        let z = self.solve.finish().unwrap_or(self.z);
         self.u_cur = self.u_next;
         self.u_next = duty_at(1, self.u_cur, &z);
         self.z = shift(self.u_cur, &z);
@@ -309,13 +324,14 @@ impl Planner {
 
     fn begin_iteration(&mut self, k: u64) {
         let t0 = (k + self.block_ticks) as f64 * self.dt;
-        self.solve.begin(
+        let (x, ramp, z, segment, load) = (
             self.x,
             (self.u_cur, self.u_next),
             self.z,
             (t0, self.segment),
             self.load,
         );
+        self.solve.begin(|s| s.begin(x, ramp, z, segment, load));
     }
 
     /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
@@ -426,6 +442,53 @@ mod tests {
                 (d.v - w[0].accel.v).abs() < 0.02,
                 "{d:?} vs {:?}",
                 w[0].accel
+            );
+        }
+    }
+
+    /// The worker thread plans bit for bit as the loop thread does, also when it takes over
+    /// an iteration in progress, through segment changes and a gap.
+    #[test]
+    fn a_worker_plans_the_same_bit_for_bit() {
+        let shape = Shape::Square {
+            freq_hz: 0.25,
+            amp_rad: Axes::new(0.4, 0.15),
+        };
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.4),
+            ..Default::default()
+        };
+        let dt = 1e-3;
+        let seg = |k: u64| shape.segment(k as f64 * dt);
+        // The SMDO's estimate enters the plan's model; a gap holds the last one.
+        let d = Axes::new(0.01, -0.02);
+        let mut inline = planner();
+        let mut worker = planner();
+        inline.reset(0, &x0, Axes::splat(0.0), seg(0));
+        worker.reset(0, &x0, Axes::splat(0.0), seg(0));
+        for k in 0..9000 {
+            if k == 1234 {
+                // Mid-block, mid-iteration.
+                worker.solve_on_worker().unwrap();
+                assert!(matches!(worker.solve, SolveRunner::Worker(_)));
+            }
+            // Both miss the same ticks: a gap is stepped through.
+            if !(5000..5300).contains(&k) {
+                assert_eq!(
+                    inline.sample(k, seg, d),
+                    worker.sample(k, seg, d),
+                    "tick {k}"
+                );
+            }
+        }
+        // A reset (a restarted controller) on the worker as on the loop.
+        inline.reset(9000, &x0, Axes::new(0.1, 0.5), seg(9000));
+        worker.reset(9000, &x0, Axes::new(0.1, 0.5), seg(9000));
+        for k in 9000..11000 {
+            assert_eq!(
+                inline.sample(k, seg, d),
+                worker.sample(k, seg, d),
+                "tick {k}"
             );
         }
     }
