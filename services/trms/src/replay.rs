@@ -10,22 +10,80 @@
 //! commands beside the recorded ones.
 
 use serde::Serialize;
-use std::collections::BTreeMap;
 use std::path::Path;
 use trms_contract::binlog::{self, Frame, LogError, ReadReport};
 use trms_contract::run::segment_file;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Start};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Sample, Start};
 use trms_core::control::Controller;
 use trms_core::observer::{Estimate, Observer};
 use trms_core::Axes;
 
+/// Samples of one topic in seq order, one per seq (the last logged of a seq wins). Pushed in
+/// log order, which is seq order but for a restart's overlap, and sorted once: an hour's log
+/// is millions of samples, and a tree node per sample cost as much as the replay itself.
+pub struct BySeq<T> {
+    v: Vec<T>,
+    sorted: bool,
+}
+
+impl<T> Default for BySeq<T> {
+    fn default() -> Self {
+        Self {
+            v: Vec::new(),
+            sorted: true,
+        }
+    }
+}
+
+impl<T: Sample> BySeq<T> {
+    fn push(&mut self, x: T) {
+        if let Some(last) = self.v.last() {
+            self.sorted &= last.stamp().seq < x.stamp().seq;
+        }
+        self.v.push(x);
+    }
+
+    /// Sorts (stably: equal seqs keep their log order) and keeps the last of each seq.
+    fn finish(&mut self) {
+        if self.sorted {
+            return;
+        }
+        self.v.sort_by_key(|x| x.stamp().seq);
+        let mut out: Vec<T> = Vec::with_capacity(self.v.len());
+        for x in self.v.drain(..) {
+            match out.last_mut() {
+                Some(last) if last.stamp().seq == x.stamp().seq => *last = x,
+                _ => out.push(x),
+            }
+        }
+        self.v = out;
+        self.sorted = true;
+    }
+
+    pub fn len(&self) -> usize {
+        self.v.len()
+    }
+
+    pub fn get(&self, seq: u64) -> Option<&T> {
+        debug_assert!(self.sorted);
+        self.v
+            .binary_search_by_key(&seq, |x| x.stamp().seq)
+            .ok()
+            .map(|i| &self.v[i])
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (u64, &T)> {
+        self.v.iter().map(|x| (x.stamp().seq, x))
+    }
+}
+
 /// Every sample of a run's log, by seq (all segments).
 #[derive(Default)]
 pub struct Log {
-    pub meas: BTreeMap<u64, MeasurementV1>,
-    pub est: BTreeMap<u64, EstimateV2>,
+    pub meas: BySeq<MeasurementV1>,
+    pub est: BySeq<EstimateV2>,
     /// The controller's command of each tick (other publishers' commands are set aside).
-    pub cmd: BTreeMap<u64, CommandV2>,
+    pub cmd: BySeq<CommandV2>,
     pub foreign_commands: u64,
     pub segments: u32,
     pub read: ReadReport,
@@ -50,6 +108,9 @@ pub fn load(dir: &Path) -> anyhow::Result<Log> {
         log.read.skipped_bytes += rep.skipped_bytes;
         log.read.truncated_tail_bytes += rep.truncated_tail_bytes;
     }
+    log.meas.finish();
+    log.est.finish();
+    log.cmd.finish();
     if log.segments == 0 {
         anyhow::bail!(
             "no sample log in {} (samples.bin): is it a run directory?",
@@ -63,14 +124,14 @@ impl Log {
     fn add(&mut self, f: Frame) {
         match f {
             Frame::Measurement(m) if !m.stamp.is_end_of_run() => {
-                self.meas.insert(m.stamp.seq, m);
+                self.meas.push(m);
             }
             Frame::Estimate(e) if !e.stamp.is_end_of_run() => {
-                self.est.insert(e.stamp.seq, e);
+                self.est.push(e);
             }
             Frame::Command(c) if !c.stamp.is_end_of_run() => {
                 if c.from_controller() {
-                    self.cmd.insert(c.stamp.seq, c);
+                    self.cmd.push(c);
                 } else {
                     self.foreign_commands += 1;
                 }
@@ -186,10 +247,10 @@ pub fn replay(
     let mut prev_cmd: Option<trms_core::control::Command> = None;
     let mut prev_seq: Option<u64> = None;
     let mut prev_est: Option<u64> = None;
-    for (&k, rec_e) in &log.est {
+    for (k, rec_e) in log.est.iter() {
         // The observer's last step was on the previous estimate the log holds.
         let last_est = prev_est.replace(k);
-        let Some(m) = log.meas.get(&k) else {
+        let Some(m) = log.meas.get(k) else {
             // The observer stepped on a measurement the log does not hold.
             out.unreplayable += 1;
             obs_known = false;
@@ -233,7 +294,7 @@ pub fn replay(
                 );
             }
         }
-        let Some(rec_c) = log.cmd.get(&k) else {
+        let Some(rec_c) = log.cmd.get(k) else {
             continue; // The controller did not step on this estimate (dead, stopped, or lost).
         };
         if rec_c.restarted() {
@@ -284,4 +345,40 @@ pub fn replay(
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trms_contract::samples::Stamp;
+
+    fn meas(seq: u64, angle: f64) -> MeasurementV1 {
+        MeasurementV1 {
+            stamp: Stamp {
+                seq,
+                ..Default::default()
+            },
+            angle: [angle, 0.0],
+            ..Default::default()
+        }
+    }
+
+    /// In order, out of order (a restart's overlap) and twice: one per seq, in seq order,
+    /// the last logged of a seq kept (as the stack's own last word on that tick).
+    #[test]
+    fn samples_by_seq_keep_the_last_of_each_seq_in_order() {
+        let mut b = BySeq::default();
+        for (seq, a) in [(1, 1.0), (2, 2.0), (5, 5.0), (3, 3.0), (5, 50.0), (4, 4.0)] {
+            b.push(meas(seq, a));
+        }
+        b.finish();
+        let got: Vec<(u64, f64)> = b.iter().map(|(k, m)| (k, m.angle[0])).collect();
+        assert_eq!(
+            got,
+            [(1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0), (5, 50.0)].to_vec()
+        );
+        assert_eq!(b.get(5).map(|m| m.angle[0]), Some(50.0));
+        assert!(b.get(6).is_none());
+        assert_eq!(b.len(), 5);
+    }
 }

@@ -89,6 +89,11 @@ struct Slot {
 // of QUEUED and its Release store of OWNED.
 unsafe impl Sync for Slot {}
 
+/// Polls of [`Worker::owned`]'s spinning and yielding phases: a few microseconds each,
+/// enough for the end of an iteration when loop and worker run side by side (replay, batch).
+const SPIN_POLLS: u32 = 2_000;
+const YIELD_POLLS: u32 = 200;
+
 const OWNED: u8 = 0;
 const QUEUED: u8 = 1;
 const STOP: u8 = 2;
@@ -128,13 +133,17 @@ impl Worker {
         })
     }
 
-    /// The solve, once the worker has let go of it.
+    /// The solve, once the worker has let go of it. Waits by spinning briefly (the worker
+    /// is about to finish), then by yielding (a worker on this core gets it), then in short
+    /// sleeps (a real-time caller yields only to its own priority, a sleep to everyone).
     fn owned(&mut self) -> &mut Solve {
-        let mut spins = 0u32;
+        let mut polls = 0u32;
         while self.slot.state.load(Ordering::Acquire) != OWNED {
-            if spins < 200 {
+            polls += 1;
+            if polls < SPIN_POLLS {
                 std::hint::spin_loop();
-                spins += 1;
+            } else if polls < SPIN_POLLS + YIELD_POLLS {
+                thread::yield_now();
             } else {
                 thread::sleep(Duration::from_micros(20));
             }
