@@ -51,7 +51,13 @@ impl Default for SmdoSmcConfig {
     /// The gains for tracking the plan (see docs/control.md for how they were chosen).
     fn default() -> Self {
         Self {
-            lambda: Axes::splat(0.3),
+            // Pitch 0.6 (was 0.3, as yaw): where the truth's balance differs from the model's
+            // (docs/control.md, "Model mismatch") the plan drifts off the rig between its
+            // re-starts (at most one a second), and 0.3 rad/s of pitch feedback around it let
+            // the beam swing out of bounds; 0.6 keeps 17 more of the 200 robust samples
+            // bounded and none fewer, with the nominal tables, the chattering margins and
+            // stabilize-loe still within their targets.
+            lambda: Axes::new(0.3, 0.6),
             k3: Axes::splat(3.0),
             delta1_derivative: Delta1Derivative::Linear,
             delta1_filter_rad_s: Axes::splat(5.0),
