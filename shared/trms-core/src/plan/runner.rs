@@ -190,7 +190,12 @@ fn work(slot: &Slot, model: &Model, weights: &Weights) {
                 // SAFETY: QUEUED was loaded with Acquire: the loop has handed the solve over
                 // and does not touch it until this thread stores OWNED (see `Slot`).
                 let solve = unsafe { &mut *slot.solve.get() };
-                while !slot.cancel.load(Ordering::Relaxed) && solve.unit(model, weights) {}
+                // Unit by unit, so that a new iteration cancels this one within a unit.
+                while !slot.cancel.load(Ordering::Relaxed) {
+                    if !solve.unit(model, weights) {
+                        break;
+                    }
+                }
                 slot.state.store(OWNED, Ordering::Release);
             }
             STOP => return,
