@@ -11,11 +11,12 @@
 //!
 //! Timing, all decided by the tick count alone (so the multi-process stack reproduces the
 //! simulation bit for bit): the plan advances one tick per tick. Its duty is linear within
-//! blocks of `block_s`; during each block exactly one unit of one real-time iteration runs per
-//! tick (fixed, bounded work: see [`solve`]), optimising the knots that follow the block, and
-//! its result is adopted at the block's end. A new segment restarts the block clock: its first
-//! block ramps to the new level's hover duty while the first iteration for it runs. No
-//! thread, no clock, no allocation.
+//! blocks of `block_s`; during each block one real-time iteration runs, optimising the knots
+//! that follow the block, and its result is adopted at the block's end. The iteration runs
+//! either one unit per tick on the caller's thread (fixed, bounded work: see [`solve`]) or
+//! whole on a worker thread (see [`runner`]); the plan is the same bit for bit. A new segment
+//! restarts the block clock: its first block ramps to the new level's hover duty while the
+//! first iteration for it runs. No clock, no allocation, no lock.
 
 pub mod qp;
 pub mod runner;
