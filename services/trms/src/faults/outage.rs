@@ -216,9 +216,11 @@ fn a_fast_ramp_to_zero_or_a_long_plant_restart_sags_the_beam_out_of_its_band() {
     let dt = Config::default().loop_.dt();
     let settled = settled_after(gate_config(5.0, 5.0, dt), Stopped::Controller, 250);
     assert!(settled > 1.0, "settled after {settled} s");
-    // The plant's restart before its lead and backoff were cut (~100 ticks).
+    // A plant restart of 150 ticks (the rotors off): about what one under systemd took in
+    // the container (139). With pitch Lambda 0.3, 100 ticks (the restart before its lead and
+    // backoff were cut) already sagged out; with 0.6 it is 150.
     let s = StackSection::default();
     let gate = gate_config(s.safe_ramp_down_per_s, s.safe_ramp_per_s, dt);
-    let settled = settled_after(gate, Stopped::PlantKilled, 100);
+    let settled = settled_after(gate, Stopped::PlantKilled, 150);
     assert!(settled > 1.0, "settled after {settled} s");
 }

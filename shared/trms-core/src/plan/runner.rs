@@ -145,6 +145,9 @@ impl Worker {
             } else if polls < SPIN_POLLS + YIELD_POLLS {
                 thread::yield_now();
             } else {
+                // A worker that died (a bug: its units do not panic) would never hand back.
+                let dead = self.thread.as_ref().is_none_or(|t| t.is_finished());
+                assert!(!dead, "the planner's worker thread has died");
                 thread::sleep(Duration::from_micros(20));
             }
         }
