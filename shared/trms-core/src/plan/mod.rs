@@ -143,6 +143,12 @@ pub struct Planner {
 impl Planner {
     pub fn new(model: Model, limits: ActuatorLimits, cfg: &PlanConfig, dt: f64) -> Self {
         let block_ticks = (cfg.block_s / dt).round().max(1.0) as u64;
+        // Validated with the configuration: a block has a tick for each unit, so an inline
+        // iteration is always finished when its block ends, as a worker's is (see `runner`).
+        debug_assert!(
+            block_ticks as usize >= cfg.units(),
+            "plan.block_s too short"
+        );
         Self {
             map: ThrustMap::new(model, limits),
             weights: Weights {

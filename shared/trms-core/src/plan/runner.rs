@@ -13,9 +13,14 @@
 //!
 //! The loop never locks and never allocates here. Handing an iteration over is two atomic
 //! stores and a wake-up of the parked worker (one futex call per block, 10 per second by
-//! default); adopting it is one atomic load. Only a worker that has not finished when the
-//! block ends (it had no CPU for a whole block) makes the loop wait, in short sleeps so that
-//! a real-time loop thread cannot starve it.
+//! default); adopting it is one atomic load. The loop waits in two cases, in short sleeps
+//! after a brief spin so that a real-time loop thread cannot starve the worker: a worker that
+//! has not finished when the block ends (it had no CPU for a whole block), and a new iteration
+//! begun while the worker is still at the last one (a new segment or a re-start of the plan
+//! within the ~0.1 ms the worker needs after a block boundary): the worker then stops after
+//! its current unit, a few microseconds if it has a core, longer if it was preempted. A second
+//! slot for the next iteration's inputs would remove that second wait; it is rare enough
+//! (a few times per run, each ~0.1 % likely) that it has not been built.
 
 use super::solve::{Solve, Weights, NK};
 use crate::axes::Axes;
@@ -133,10 +138,20 @@ impl Worker {
         })
     }
 
-    /// The solve, once the worker has let go of it. Waits by spinning briefly (the worker
-    /// is about to finish), then by yielding (a worker on this core gets it), then in short
-    /// sleeps (a real-time caller yields only to its own priority, a sleep to everyone).
+    /// The solve, once the worker has let go of it.
     fn owned(&mut self) -> &mut Solve {
+        // A worker that died (a bug: its units do not panic) would never hand back.
+        assert!(self.handed_back(), "the planner's worker thread has died");
+        // SAFETY: OWNED was loaded with Acquire: the worker has stored it and no longer
+        // touches the solve until the loop stores QUEUED (see `Slot`).
+        unsafe { &mut *self.slot.solve.get() }
+    }
+
+    /// Waits until the worker has let go of the solve (true) or has died (false). Spins
+    /// briefly (the worker is about to finish), then yields (a worker on this core gets it),
+    /// then sleeps in short steps (a real-time caller yields only to its own priority, a
+    /// sleep to everyone).
+    fn handed_back(&self) -> bool {
         let mut polls = 0u32;
         while self.slot.state.load(Ordering::Acquire) != OWNED {
             polls += 1;
@@ -144,16 +159,13 @@ impl Worker {
                 std::hint::spin_loop();
             } else if polls < SPIN_POLLS + YIELD_POLLS {
                 thread::yield_now();
+            } else if self.thread.as_ref().is_none_or(|t| t.is_finished()) {
+                return false;
             } else {
-                // A worker that died (a bug: its units do not panic) would never hand back.
-                let dead = self.thread.as_ref().is_none_or(|t| t.is_finished());
-                assert!(!dead, "the planner's worker thread has died");
                 thread::sleep(Duration::from_micros(20));
             }
         }
-        // SAFETY: OWNED was loaded with Acquire: the worker has stored it and no longer
-        // touches the solve until the loop stores QUEUED (see `Slot`).
-        unsafe { &mut *self.slot.solve.get() }
+        true
     }
 
     /// The solve, the iteration in progress (if any) stopped where it was.
@@ -176,11 +188,14 @@ impl Worker {
 
 impl Drop for Worker {
     fn drop(&mut self) {
-        self.stopped();
-        self.slot.state.store(STOP, Ordering::Release);
+        self.slot.cancel.store(true, Ordering::Relaxed);
+        // A worker that died holds nothing: no second panic here (it would abort the process
+        // during the first one's unwinding, skipping the cleanup of everything else).
+        if self.handed_back() {
+            self.slot.state.store(STOP, Ordering::Release);
+        }
         if let Some(t) = self.thread.take() {
             t.thread().unpark();
-            // A worker that panicked has nothing left to clean up.
             let _ = t.join();
         }
     }
@@ -205,5 +220,44 @@ fn work(slot: &Slot, model: &Model, weights: &Weights) {
             // Woken by `begin` (or spuriously: the state says which).
             _ => thread::park(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::Segment;
+
+    /// A worker that panics (here: NaN duty limits make the QP's bounds panic) is reported on
+    /// the loop's side as a panic there, not a hang, and dropping the runner then neither
+    /// hangs nor aborts the process.
+    #[test]
+    fn a_dead_worker_is_a_panic_not_a_hang_nor_an_abort() {
+        let weights = Weights {
+            angle: Axes::new(4.0, 1.0),
+            duty_rate: Axes::new(4.0, 10.0),
+            angle_floor_rad: 0.02,
+            duty_floor: 0.05,
+            duty_min: Axes::splat(f64::NAN),
+            duty_max: Axes::new(0.7, 1.0),
+            qp_iterations: 4,
+        };
+        let worker = Worker::spawn(Solve::new(0.1), Model::default(), weights).unwrap();
+        let mut runner = SolveRunner::Worker(worker);
+        let seg = Segment::Hold {
+            level_rad: Axes::splat(0.0),
+        };
+        runner.begin(|s| {
+            s.begin(
+                [0.0, -0.3, 0.0, 0.0, 0.1, 0.6],
+                (Axes::new(0.1, 0.6), Axes::new(0.1, 0.6)),
+                [Axes::new(0.1, 0.6); NK],
+                (0.0, seg),
+                Axes::splat(0.0),
+            )
+        });
+        let finished = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.finish()));
+        assert!(finished.is_err(), "the loop hears of the dead worker");
+        drop(runner);
     }
 }
