@@ -3,8 +3,8 @@
 //! planner's per-tick work (one unit of its optimisation and one step of its model), averaged
 //! over the ticks criterion runs; `loop_thread_cpu_per_tick_plan_worker` runs that
 //! optimisation on the planner's worker thread, as the controller service does;
-//! `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`; criterion reports medians with confidence
-//! intervals in `target/criterion/`.
+//! `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`;
+//! criterion reports medians with confidence intervals in `target/criterion/`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nix::time::{clock_gettime, ClockId};

@@ -407,6 +407,29 @@ mod tests {
             .collect()
     }
 
+    /// A square wave's segments at 1 kHz, and two planners started on it at rest at `pitch`.
+    fn twin_planners_on_a_square(
+        freq_hz: f64,
+        amp_rad: Axes<f64>,
+        pitch: f64,
+    ) -> (
+        impl Fn(u64) -> (u64, Segment) + Copy,
+        Planner,
+        Planner,
+        RateState,
+    ) {
+        let shape = Shape::Square { freq_hz, amp_rad };
+        let seg = move |k: u64| shape.segment(k as f64 * 1e-3);
+        let x0 = RateState {
+            angle: Axes::new(0.0, pitch),
+            ..Default::default()
+        };
+        let (mut a, mut b) = (planner(), planner());
+        a.reset(0, &x0, Axes::splat(0.0), seg(0));
+        b.reset(0, &x0, Axes::splat(0.0), seg(0));
+        (seg, a, b, x0)
+    }
+
     #[test]
     fn the_block_holds_an_iteration() {
         let c = PlanConfig::default();
@@ -457,22 +480,10 @@ mod tests {
     /// an iteration in progress, through segment changes and a gap.
     #[test]
     fn a_worker_plans_the_same_bit_for_bit() {
-        let shape = Shape::Square {
-            freq_hz: 0.25,
-            amp_rad: Axes::new(0.4, 0.15),
-        };
-        let x0 = RateState {
-            angle: Axes::new(0.0, -0.4),
-            ..Default::default()
-        };
-        let dt = 1e-3;
-        let seg = |k: u64| shape.segment(k as f64 * dt);
+        let (seg, mut inline, mut worker, x0) =
+            twin_planners_on_a_square(0.25, Axes::new(0.4, 0.15), -0.4);
         // The SMDO's estimate enters the plan's model; a gap holds the last one.
         let d = Axes::new(0.01, -0.02);
-        let mut inline = planner();
-        let mut worker = planner();
-        inline.reset(0, &x0, Axes::splat(0.0), seg(0));
-        worker.reset(0, &x0, Axes::splat(0.0), seg(0));
         for k in 0..9000 {
             if k == 1234 {
                 // Mid-block, mid-iteration.
@@ -503,20 +514,7 @@ mod tests {
     /// The same plan however the ticks arrive: a gap is stepped through.
     #[test]
     fn a_gap_gives_the_same_plan() {
-        let shape = Shape::Square {
-            freq_hz: 0.1,
-            amp_rad: Axes::new(0.3, 0.1),
-        };
-        let x0 = RateState {
-            angle: Axes::new(0.0, -0.2),
-            ..Default::default()
-        };
-        let dt = 1e-3;
-        let seg = |k: u64| shape.segment(k as f64 * dt);
-        let mut a = planner();
-        let mut b = planner();
-        a.reset(0, &x0, Axes::splat(0.0), seg(0));
-        b.reset(0, &x0, Axes::splat(0.0), seg(0));
+        let (seg, mut a, mut b, _) = twin_planners_on_a_square(0.1, Axes::new(0.3, 0.1), -0.2);
         let d = Axes::splat(0.0);
         for k in 0..6000 {
             a.sample(k, seg, d);

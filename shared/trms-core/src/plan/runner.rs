@@ -171,10 +171,10 @@ impl Worker {
     /// The solve, the iteration in progress (if any) stopped where it was.
     fn stopped(&mut self) -> &mut Solve {
         self.slot.cancel.store(true, Ordering::Relaxed);
-        self.owned();
+        assert!(self.handed_back(), "the planner's worker thread has died");
+        // Before the next QUEUED (Release): the worker sees it cleared.
         self.slot.cancel.store(false, Ordering::Relaxed);
-        // SAFETY: as in `owned`; the store above is before the next QUEUED (Release).
-        unsafe { &mut *self.slot.solve.get() }
+        self.owned()
     }
 
     fn begin(&mut self, begin: impl FnOnce(&mut Solve)) {
