@@ -20,7 +20,9 @@ use trms_contract::summary::{self, LatencySummary, SummaryError};
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
 use trms_runtime::latency::Latency;
-use trms_runtime::transport::{Endpoint, Msg, Ports, Publish, Subscribe, TransportError, Wake};
+use trms_runtime::transport::{
+    Endpoint, Msg, Ports, Publish, Subscribe, TransportError, Wake, END_OF_RUN_PATIENCE,
+};
 
 /// The payloads of the README's table.
 pub const PAYLOADS: [usize; 4] = [64, 4096, 65_536, 1 << 20];
@@ -202,7 +204,7 @@ pub fn ping(cfg: &StackConfig, duration_s: f64) -> Result<(Latency, u64, u64), P
         await_seq(&mut *rx, seq, rec, &mut corrupt)?;
         seq += 1;
     }
-    tx.publish(&MeasurementV1::end_of_run(0, 0));
+    tx.publish_reliably(&MeasurementV1::end_of_run(0, 0), END_OF_RUN_PATIENCE);
     Ok((lat, seq - WARMUP, corrupt))
 }
 

@@ -2,7 +2,7 @@
 //! Levant differentiator of delta1, backstepping; publishes Command k (applied at tick k+1).
 //!
 //! Exit codes: 0 end of run or SIGINT/SIGTERM, 2 bad configuration, 3 transport failure,
-//! 4 no estimate for 5 s.
+//! 4 upstream silent (see `trms_runtime::silence`).
 
 use std::path::PathBuf;
 use std::time::Duration;

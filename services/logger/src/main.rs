@@ -5,7 +5,7 @@
 //! the publishers overwrite the oldest sample when it lags (safe overflow, no back-pressure).
 //!
 //! Exit codes: 0 end of run or SIGINT/SIGTERM (files flushed), 2 bad configuration, 3
-//! transport failure, 4 no sample for 5 s.
+//! transport failure, 4 upstream silent (see `trms_runtime::silence`).
 
 mod assemble;
 mod outputs;
@@ -23,6 +23,7 @@ use trms_runtime::clock::now_ns;
 use trms_runtime::health::{Figures, HealthReporter};
 use trms_runtime::heartbeat::Heartbeat;
 use trms_runtime::service::{exit, load, parse_args, stop_flag, stopped, write_report, OrExit};
+use trms_runtime::silence::Silence;
 use trms_runtime::transport::{Endpoint, Msg, Ports, Subscribe, TransportError, Wake};
 
 #[derive(clap::Parser)]
@@ -32,7 +33,6 @@ struct Args {
     config: PathBuf,
 }
 
-const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Poll instead of waking on every event: a wake-up per tick would take CPU from the loop on
 /// a 2-core machine; the subscriber buffers hold a second of samples.
 const POLL: Duration = Duration::from_millis(10);
@@ -120,6 +120,7 @@ fn run() -> i32 {
         &mut acc,
         &mut health,
         (&hb, &stop, dir, rate),
+        Silence::new(now_ns(), Duration::from_millis(cfg.stack.wait_for_peers_ms)),
     ) {
         Ok(code) => code,
         Err(e) => {
@@ -166,9 +167,9 @@ fn log_until_end(
     acc: &mut IndexAccumulator,
     health: &mut HealthReporter,
     (hb, stop, dir, rate_hz): (&Heartbeat, &std::sync::atomic::AtomicBool, &Path, f64),
+    mut silence: Silence,
 ) -> Result<i32, TransportError> {
     let mut ended = false;
-    let mut last_input = now_ns();
     let mut polls = 0u64;
     let mut backlog = 0;
     while !stopped(stop) {
@@ -227,9 +228,9 @@ fn log_until_end(
             return Ok(exit::OK);
         }
         if any {
-            last_input = now_ns();
-        } else if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
-            eprintln!("error: no sample for {UPSTREAM_TIMEOUT:?}");
+            silence.heard(now_ns());
+        } else if silence.too_long(now_ns()) {
+            eprintln!("error: {}", silence.reason("sample"));
             return Ok(exit::UPSTREAM_TIMEOUT);
         }
     }

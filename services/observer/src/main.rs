@@ -2,7 +2,7 @@
 //! the rotor states, runs the SMDO with delta1 of Command k-1, publishes Estimate k.
 //!
 //! Exit codes: 0 end of run or SIGINT/SIGTERM, 2 bad configuration, 3 transport failure,
-//! 4 no measurement for 5 s.
+//! 4 upstream silent (see `trms_runtime::silence`).
 
 use std::path::PathBuf;
 use std::time::Duration;

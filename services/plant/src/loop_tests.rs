@@ -30,6 +30,9 @@ impl Publish<MeasurementV1> for Tx {
     fn publish(&mut self, m: &MeasurementV1) {
         self.0.lock().unwrap().push(*m);
     }
+    fn publish_reliably(&mut self, m: &MeasurementV1, _within: std::time::Duration) {
+        self.publish(m);
+    }
     fn stats(&self) -> SendStats {
         SendStats::default()
     }

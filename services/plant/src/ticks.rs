@@ -23,7 +23,7 @@ use trms_runtime::health::{Figures, HealthReporter};
 use trms_runtime::heartbeat::Heartbeat;
 use trms_runtime::latency::Latency;
 use trms_runtime::service::stopped;
-use trms_runtime::transport::{Msg, Publish, Subscribe, TransportError};
+use trms_runtime::transport::{Msg, Publish, Subscribe, TransportError, END_OF_RUN_PATIENCE};
 use trms_runtime::waiter::Waiter;
 
 /// The plant stops waiting for a command this long before the next tick (realtime); one
@@ -299,6 +299,7 @@ impl<R: Rig> PlantLoop<R> {
     pub fn finish(&mut self) {
         let _ = self.rig.write(self.schedule.last + 1, Axes::splat(0.0));
         let now = now_ns();
-        self.tx.publish(&MeasurementV1::end_of_run(now, now));
+        self.tx
+            .publish_reliably(&MeasurementV1::end_of_run(now, now), END_OF_RUN_PATIENCE);
     }
 }

@@ -3,7 +3,8 @@
 //! - [`transport`]: one abstraction over iceoryx2, Unix datagram sockets and UDP, opened
 //!   from the stack's configuration ([`transport::Ports`]);
 //! - [`waiter`]: the four waiting strategies (block, spin, hybrid, timed);
-//! - [`stage`]: the one loop of the downstream stages;
+//! - [`stage`]: the one loop of the downstream stages; [`silence`]: when they give up on a
+//!   silent upstream;
 //! - [`latency`]: the pre-allocated latency histograms;
 //! - [`clock`]: the monotonic clock and absolute-time sleeps;
 //! - [`health`]: periodic health reports; [`heartbeat`]: systemd readiness and watchdog;
@@ -16,6 +17,7 @@ pub mod heartbeat;
 pub mod latency;
 pub mod rt;
 pub mod service;
+pub mod silence;
 pub mod stage;
 pub mod supervision;
 pub mod transport;

@@ -10,7 +10,10 @@ use crate::health::HealthReporter;
 use crate::heartbeat::Heartbeat;
 use crate::latency::Latency;
 use crate::service::{exit, stop_flag};
-use crate::transport::{Msg, Ports, Publish, Subscribe, TransportError, Wake, LOOP_BUFFER};
+use crate::silence::Silence;
+use crate::transport::{
+    Msg, Ports, Publish, Subscribe, TransportError, Wake, END_OF_RUN_PATIENCE, LOOP_BUFFER,
+};
 use crate::waiter::{Position, Waiter};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -22,8 +25,6 @@ use trms_contract::topic::ServiceId;
 
 /// A jump in the input's seq larger than this re-initialises the step functions.
 pub const GAP_RESTART_TICKS: u64 = 50;
-/// How long upstream may stay silent before the stage gives up (exit code 4).
-pub const UPSTREAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long one wait lasts before the loop looks at its stop flag again.
 const TURN: Duration = Duration::from_millis(100);
 
@@ -51,22 +52,24 @@ impl StageStats {
 }
 
 /// How the stage ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum StageEnd {
     /// The plant's end-of-run marker came (and was forwarded).
     EndOfRun,
     /// SIGINT or SIGTERM.
     Stopped,
-    /// No input for [`UPSTREAM_TIMEOUT`].
-    UpstreamSilent,
+    /// Upstream was silent for longer than its [`Silence`] allows (the reason in words).
+    UpstreamSilent(String),
 }
 
-/// What surrounds the loop: how it is stopped, how it tells its supervisor it lives, and the
-/// tick period (0: no schedule to learn from, as in lockstep).
+/// What surrounds the loop: how it is stopped, how it tells its supervisor it lives, the
+/// tick period (0: no schedule to learn from, as in lockstep), and how long upstream may
+/// stay silent.
 pub struct StageLife<'a> {
     pub stop: &'a AtomicBool,
     pub heartbeat: &'a Heartbeat,
     pub period_ns: u64,
+    pub silence: Silence,
 }
 
 /// The ports and the waiter of a stage.
@@ -85,7 +88,7 @@ pub fn run_stage<I: Sample, O: Sample>(
     mut step: impl FnMut(&I, bool) -> O,
 ) -> Result<StageEnd, TransportError> {
     let StageIo { rx, tx, waiter } = io;
-    let mut last_input = now_ns();
+    let mut silence = life.silence;
     let mut last_seq: Option<u64> = None;
     let mut due: Option<u64> = None;
     while !life.stop.load(Ordering::Relaxed) {
@@ -103,16 +106,19 @@ pub fn run_stage<I: Sample, O: Sample>(
         })?;
         life.heartbeat.alive();
         let Some(input) = got else {
-            if now_ns() - last_input > UPSTREAM_TIMEOUT.as_nanos() as u64 {
-                return Ok(StageEnd::UpstreamSilent);
+            if silence.too_long(now_ns()) {
+                return Ok(StageEnd::UpstreamSilent(silence.reason(I::TOPIC.name())));
             }
             continue;
         };
         let arrived = now_ns();
-        last_input = arrived;
+        silence.heard(arrived);
         let st = *input.stamp();
         if st.is_end_of_run() {
-            tx.publish(&O::end_of_run(st.scheduled_ns, now_ns()));
+            tx.publish_reliably(
+                &O::end_of_run(st.scheduled_ns, now_ns()),
+                END_OF_RUN_PATIENCE,
+            );
             return Ok(StageEnd::EndOfRun);
         }
         stats.hop.record(arrived.saturating_sub(st.published_ns));
@@ -203,6 +209,7 @@ impl<I: Sample, O: Sample> StageService<I, O> {
                 stop: &self.stop,
                 heartbeat: &self.heartbeat,
                 period_ns,
+                silence: Silence::new(now_ns(), Duration::from_millis(s.wait_for_peers_ms)),
             },
             &mut self.stats,
             |i, gap| step(i, gap, health),
@@ -210,8 +217,8 @@ impl<I: Sample, O: Sample> StageService<I, O> {
         self.heartbeat.stopping();
         match end {
             Ok(StageEnd::EndOfRun | StageEnd::Stopped) => exit::OK,
-            Ok(StageEnd::UpstreamSilent) => {
-                eprintln!("error: no {} for {UPSTREAM_TIMEOUT:?}", I::TOPIC.name());
+            Ok(StageEnd::UpstreamSilent(why)) => {
+                eprintln!("error: {why}");
                 exit::UPSTREAM_TIMEOUT
             }
             Err(e) => {

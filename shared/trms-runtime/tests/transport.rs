@@ -7,7 +7,7 @@ use trms_contract::samples::{MeasurementV1, Sample, Stamp};
 use trms_contract::stack::{StackConfig, Transport};
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
-use trms_runtime::transport::{cleanup, Endpoint, Msg, Ports, Subscribe, Wake};
+use trms_runtime::transport::{cleanup, Endpoint, Msg, Ports, Publish, Subscribe, Wake};
 
 fn config(t: Transport, tag: &str, payload: usize) -> StackConfig {
     let mut c = StackConfig::default();
@@ -163,4 +163,123 @@ fn the_plants_wiring_never_counts_a_tool() {
     let _cmd = ctl.publisher::<CommandV2>().unwrap();
     assert!(plant.receivers_present::<MeasurementV1>());
     assert!(plant.publisher_present::<CommandV2>());
+}
+
+/// Publishes until one more delivery fails: the receiver's queue is full.
+fn fill_the_queue(tx: &mut dyn Publish<MeasurementV1>) {
+    let failed = tx.stats().failed;
+    for seq in 0..100_000 {
+        tx.publish(&sample(seq));
+        if tx.stats().failed > failed {
+            return;
+        }
+    }
+    panic!("the queue never filled");
+}
+
+/// Drains the queue; how many end-of-run markers were in it.
+fn markers_in(rx: &mut dyn Subscribe<MeasurementV1>) -> usize {
+    let mut n = 0;
+    while let Some(m) = rx.try_receive().unwrap() {
+        n += usize::from(matches!(m, Msg::Whole(s) if s.stamp.is_end_of_run()));
+    }
+    n
+}
+
+#[test]
+fn the_end_of_run_marker_waits_for_a_receiver_that_is_behind() {
+    let cfg = config(Transport::Uds, "eor", 4096);
+    let _clean = Clean(cfg.clone());
+    // The receiver: a bare socket at the observer's address, so that it can catch up on
+    // another thread (the trait objects stay on theirs).
+    std::fs::create_dir_all(cfg.stack.socket_dir()).unwrap();
+    let addr = cfg.stack.socket_dir().join("measurement.observer.sock");
+    let rx = std::os::unix::net::UnixDatagram::bind(&addr).unwrap();
+    rx.set_nonblocking(true).unwrap();
+    let markers_in = |rx: &std::os::unix::net::UnixDatagram| {
+        let (mut n, mut buf) = (0, vec![0u8; 8192]);
+        while let Ok(len) = rx.recv(&mut buf) {
+            let m: MeasurementV1 = bytemuck::pod_read_unaligned(&buf[..len.min(128)]);
+            n += usize::from(len == 4096 && m.stamp.is_end_of_run());
+        }
+        n
+    };
+    let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
+    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    // A plain publish into a full queue is lost: the failure the retry is for.
+    fill_the_queue(&mut *tx);
+    tx.publish(&MeasurementV1::end_of_run(1, 1));
+    assert_eq!(markers_in(&rx), 0, "the queue was not full");
+    fill_the_queue(&mut *tx);
+    // The receiver catches up 100 ms later, while the marker is being retried.
+    let catching_up = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(100));
+        let end = now_ns() + 10_000_000_000;
+        let mut n = 0;
+        while n == 0 && now_ns() < end {
+            n = markers_in(&rx);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        n
+    });
+    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_secs(10));
+    assert_eq!(catching_up.join().unwrap(), 1, "the marker was lost");
+    // The two fills and the plain marker failed; the retries of the marker count once, as sent.
+    assert_eq!(tx.stats().failed, 3);
+}
+
+#[test]
+fn over_udp_the_end_of_run_marker_goes_several_times() {
+    // UDP drops a datagram a full receiver cannot take without a word to the sender, so a
+    // retry cannot know; copies are what gets the marker through.
+    let cfg = config(Transport::Udp, "eor", 4096);
+    let _clean = Clean(cfg.clone());
+    let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
+    let mut rx = rx_ports
+        .subscriber::<MeasurementV1>(Wake::Polled, 16)
+        .unwrap();
+    let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
+    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_secs(1));
+    std::thread::sleep(Duration::from_millis(20));
+    assert!(markers_in(&mut *rx) > 1);
+    assert_eq!((tx.stats().sent, tx.stats().failed), (1, 0));
+}
+
+#[test]
+fn a_message_after_a_cut_chunked_one_arrives_whole() {
+    // 100 kB over UDP: two datagrams per message, each behind an 8-byte chunk header
+    // (id, index, count; little-endian). A sender's queue ran full after the first chunk of
+    // message 1, and it sent message 2 right after.
+    let cfg = config(Transport::Udp, "cut", 100_000);
+    let _clean = Clean(cfg.clone());
+    let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
+    let mut rx = ports.subscriber::<MeasurementV1>(Wake::Polled, 16).unwrap();
+    let port: u16 =
+        std::fs::read_to_string(cfg.stack.socket_dir().join("measurement.observer.port"))
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.connect(("127.0.0.1", port)).unwrap();
+    let m = sample(4);
+    let mut msg = bytemuck::bytes_of(&m).to_vec();
+    msg.resize(100_000, trms_runtime::transport::fill_byte(4));
+    let chunk = |id: u32, i: u16| {
+        let mut d = id.to_le_bytes().to_vec();
+        d.extend(i.to_le_bytes());
+        d.extend(2u16.to_le_bytes());
+        d.extend(&msg[usize::from(i) * 65_000..(usize::from(i + 1) * 65_000).min(msg.len())]);
+        d
+    };
+    for d in [chunk(1, 0), chunk(2, 0), chunk(2, 1)] {
+        s.send(&d).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    assert_eq!(rx.try_receive().unwrap(), Some(Msg::Corrupt));
+    match rx.try_receive().unwrap() {
+        Some(Msg::Whole(got)) => assert_eq!(got.stamp.seq, 4),
+        other => panic!("message 2 was lost: {other:?}"),
+    }
 }

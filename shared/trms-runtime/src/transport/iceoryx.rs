@@ -222,29 +222,50 @@ struct IcePub<T: Sample> {
     stats: SendStats,
 }
 
+impl<T: Sample> IcePub<T> {
+    /// Loans a slot, writes `sample` into it (stamped when complete) and sends it; whether
+    /// that worked. A subscriber's full buffer is no failure (safe overflow drops its
+    /// oldest); a failed loan (every slot still held) is.
+    fn send(&mut self, sample: &T) -> bool {
+        let Ok(mut m) = self.p.loan_slice_uninit(self.pad) else {
+            return false;
+        };
+        let fill = fill_byte(sample.stamp().seq);
+        for b in m.payload_mut() {
+            b.write(fill);
+        }
+        let h = m.user_header_mut();
+        *h = *sample;
+        h.stamp_mut().published_ns = crate::clock::now_ns();
+        // SAFETY: every byte of the payload slice was written just above.
+        let m = unsafe { m.assume_init() };
+        m.send().is_ok()
+    }
+}
+
 impl<T: Sample> Publish<T> for IcePub<T> {
     #[inline]
     fn publish(&mut self, sample: &T) {
-        match self.p.loan_slice_uninit(self.pad) {
-            Ok(mut m) => {
-                let fill = fill_byte(sample.stamp().seq);
-                for b in m.payload_mut() {
-                    b.write(fill);
-                }
-                let h = m.user_header_mut();
-                *h = *sample;
-                h.stamp_mut().published_ns = crate::clock::now_ns();
-                // SAFETY: every byte of the payload slice was written just above.
-                let m = unsafe { m.assume_init() };
-                if m.send().is_ok() {
-                    self.stats.sent += 1;
-                } else {
-                    self.stats.failed += 1;
-                }
-            }
-            Err(_) => self.stats.failed += 1,
+        if self.send(sample) {
+            self.stats.sent += 1;
+        } else {
+            self.stats.failed += 1;
         }
         // A missed event deadline (if one is configured) still delivers: never fatal.
+        let _ = self.n.notify();
+    }
+
+    fn publish_reliably(&mut self, sample: &T, within: Duration) {
+        let give_up = crate::clock::now_ns() + within.as_nanos() as u64;
+        while !self.send(sample) {
+            if crate::clock::now_ns() >= give_up {
+                self.stats.failed += 1;
+                let _ = self.n.notify();
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        self.stats.sent += 1;
         let _ = self.n.notify();
     }
     fn stats(&self) -> SendStats {

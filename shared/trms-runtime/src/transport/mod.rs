@@ -55,8 +55,16 @@ pub trait Publish<T: Sample> {
     /// building of the message. Never blocks: a delivery that cannot be made now is counted
     /// as failed.
     fn publish(&mut self, sample: &T);
+    /// Publishes a message no receiver may miss (the end-of-run marker: without it a
+    /// receiver times out instead of ending): a delivery that fails because the receiver is
+    /// behind is tried again every millisecond, for at most `within`. May block, so never on
+    /// the real-time path. Each receiver counts once in the stats, sent or failed.
+    fn publish_reliably(&mut self, sample: &T, within: Duration);
     fn stats(&self) -> SendStats;
 }
+
+/// How long a stage's end-of-run marker waits for a receiver that is behind.
+pub const END_OF_RUN_PATIENCE: Duration = Duration::from_secs(1);
 
 pub trait Subscribe<T: Sample> {
     /// Non-blocking: the next message, if there is one.

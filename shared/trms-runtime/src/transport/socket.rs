@@ -31,6 +31,8 @@ use trms_contract::topic::Topic;
 /// is bounded by the send buffer (these stay under the default 208 KiB).
 const UDP_CHUNK: usize = 65_000;
 const UDS_CHUNK: usize = 131_072;
+/// Copies of a message no receiver may miss, over UDP.
+const UDP_COPIES: usize = 5;
 /// How often a publisher retries a receiver it cannot reach.
 pub const RECONNECT: Duration = Duration::from_millis(10);
 
@@ -150,13 +152,22 @@ impl Dir {
         let chunks = len.div_ceil(chunk_size(self.kind));
         Ok(Box::new(SockSub {
             s,
-            // One byte more than a message, so that an oversized datagram shows as too long.
-            buf: vec![0u8; len + usize::from(chunks == 1)],
+            // One byte more than a message, so that an oversized datagram shows as too long;
+            // chunked, a whole chunk's room at every place, so that any chunk lands whole.
+            buf: vec![
+                0u8;
+                if chunks == 1 {
+                    len + 1
+                } else {
+                    chunks * chunk_size(self.kind)
+                }
+            ],
             len,
             chunks,
             chunk: chunk_size(self.kind),
             pad: padding(cfg.stack.payload_bytes, std::mem::size_of::<T>()),
             timeout: None,
+            carried: None,
             path,
             _t: std::marker::PhantomData,
         }))
@@ -274,40 +285,97 @@ impl SockPub {
     }
 }
 
-impl<T: Sample> Publish<T> for SockPub {
-    #[inline]
-    fn publish(&mut self, sample: &T) {
+impl SockPub {
+    /// Builds the message of `sample` in the send buffer, stamped now, under a fresh id.
+    fn fill<T: Sample>(&mut self, sample: &T) {
         let n = std::mem::size_of::<T>();
         self.buf[n..].fill(fill_byte(sample.stamp().seq));
         let mut s = *sample;
         s.stamp_mut().published_ns = now_ns();
         self.buf[..n].copy_from_slice(bytemuck::bytes_of(&s));
         self.msg_id = self.msg_id.wrapping_add(1);
+    }
+
+    /// Sends the message in the buffer to peer `i`, connecting first if need be.
+    fn send_peer(&mut self, i: usize) -> Result<(), nix::errno::Errno> {
+        use nix::errno::Errno;
         let (len, kind) = (self.buf.len(), self.kind);
-        for p in &mut self.peers {
-            use nix::errno::Errno;
-            let r = match p.connect(kind, len) {
-                Some(s) => Self::send_to(&self.buf, self.chunks, chunk_size(kind), self.msg_id, s),
-                None => Err(Errno::ENOTCONN),
-            };
-            match r {
+        let p = &mut self.peers[i];
+        let r = match p.connect(kind, len) {
+            Some(s) => Self::send_to(&self.buf, self.chunks, chunk_size(kind), self.msg_id, s),
+            None => Err(Errno::ENOTCONN),
+        };
+        // A queue that is merely full keeps its connection; a receiver that is gone
+        // (refused, not connected) is reconnected on a later message.
+        if let Err(Errno::ECONNREFUSED | Errno::ENOTCONN | Errno::ENOENT | Errno::EPIPE) = r {
+            p.sock = None;
+        }
+        r
+    }
+}
+
+/// A receiver's queue is full (it is behind): worth trying again in a moment.
+fn queue_full(e: nix::errno::Errno) -> bool {
+    matches!(e, nix::errno::Errno::EAGAIN | nix::errno::Errno::ENOBUFS)
+}
+
+impl<T: Sample> Publish<T> for SockPub {
+    #[inline]
+    fn publish(&mut self, sample: &T) {
+        self.fill(sample);
+        for i in 0..self.peers.len() {
+            match self.send_peer(i) {
                 Ok(()) => self.stats.sent += 1,
-                Err(e) => {
-                    self.stats.failed += 1;
-                    // A queue that is merely full keeps its connection; a receiver that is
-                    // gone (refused, not connected) is reconnected on a later message.
-                    if matches!(
-                        e,
-                        Errno::ECONNREFUSED | Errno::ENOTCONN | Errno::ENOENT | Errno::EPIPE
-                    ) {
-                        p.sock = None;
-                    }
+                Err(_) => self.stats.failed += 1,
+            }
+        }
+    }
+
+    fn publish_reliably(&mut self, sample: &T, within: Duration) {
+        self.deliver_to_all(sample, within);
+        // UDP drops a datagram a full receiver cannot take without telling the sender, so
+        // no retry can know: a few copies, 10 ms apart, are what gets through (a receiver
+        // ends at the first; the stats count the first).
+        if self.kind == Transport::Udp {
+            for _ in 1..UDP_COPIES {
+                std::thread::sleep(Duration::from_millis(10));
+                self.fill(sample);
+                for i in 0..self.peers.len() {
+                    let _ = self.send_peer(i);
                 }
             }
         }
     }
+
     fn stats(&self) -> SendStats {
         self.stats
+    }
+}
+
+impl SockPub {
+    /// Sends `sample` to every receiver, again every millisecond to those whose queue is
+    /// full, for at most `within`; each receiver counts once in the stats.
+    fn deliver_to_all<T: Sample>(&mut self, sample: &T, within: Duration) {
+        let give_up = now_ns() + within.as_nanos() as u64;
+        // Off the real-time path (the end of a run): a list of who still waits is fine.
+        let mut pending: Vec<usize> = (0..self.peers.len()).collect();
+        loop {
+            // A fresh id per round: a receiver drops the cut message of the last one.
+            self.fill(sample);
+            let mut behind = Vec::with_capacity(pending.len());
+            for i in pending {
+                match self.send_peer(i) {
+                    Ok(()) => self.stats.sent += 1,
+                    Err(e) if queue_full(e) && now_ns() < give_up => behind.push(i),
+                    Err(_) => self.stats.failed += 1,
+                }
+            }
+            if behind.is_empty() {
+                return;
+            }
+            pending = behind;
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }
 
@@ -319,6 +387,9 @@ struct SockSub<T> {
     chunk: usize,
     pad: usize,
     timeout: Option<Duration>,
+    /// A chunk 0 that came in the middle of a message (id, bytes), already at the start of
+    /// `buf`: the next message begins with it.
+    carried: Option<(u32, usize)>,
     /// The socket or port file to remove when done.
     path: PathBuf,
     _t: std::marker::PhantomData<T>,
@@ -346,13 +417,15 @@ impl<T: Sample> SockSub<T> {
         }
         // Chunked: chunk 0 with `flags`, the rest (already queued on loopback, or moments
         // away) waited for with a short bound. A chunk out of place ends the message as
-        // incomplete (counted corrupt); the queue resyncs on the next chunk 0.
-        let mut id0 = None;
-        let mut got = 0usize;
-        let mut i = 0usize;
+        // incomplete (counted corrupt); the queue resyncs on the next chunk 0, which may be
+        // that very chunk.
+        let (mut id0, mut got, mut i) = match self.carried.take() {
+            Some((id, n)) => (Some(id), n, 1),
+            None => (None, 0usize, 0usize),
+        };
         while i < self.chunks {
             let a = i * self.chunk;
-            let b = (a + self.chunk).min(self.len);
+            let b = a + self.chunk;
             let mut hdr = [0u8; 8];
             let f = if i == 0 { flags } else { MsgFlags::empty() };
             if i == 1 {
@@ -380,6 +453,13 @@ impl<T: Sample> SockSub<T> {
             };
             let (id, idx, count) = parse_header(&hdr);
             if count as usize != self.chunks || idx as usize != i || id0.is_some_and(|x| x != id) {
+                if count as usize == self.chunks && idx == 0 && i > 0 {
+                    // The start of the next message (a sender's retry after a cut one): kept
+                    // for the next call, so that only the cut message is lost.
+                    let len = n.saturating_sub(8);
+                    self.buf.copy_within(a..a + len, 0);
+                    self.carried = Some((id, len));
+                }
                 break;
             }
             id0 = Some(id);
