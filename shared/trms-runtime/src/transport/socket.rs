@@ -283,9 +283,7 @@ impl SockPub {
         }
         Ok(())
     }
-}
 
-impl SockPub {
     /// Builds the message of `sample` in the send buffer, stamped now, under a fresh id.
     fn fill<T: Sample>(&mut self, sample: &T) {
         let n = std::mem::size_of::<T>();
@@ -311,6 +309,31 @@ impl SockPub {
             p.sock = None;
         }
         r
+    }
+
+    /// Sends `sample` to every receiver, again every millisecond to those whose queue is
+    /// full, for at most `within`; each receiver counts once in the stats.
+    fn deliver_to_all<T: Sample>(&mut self, sample: &T, within: Duration) {
+        let give_up = now_ns() + within.as_nanos() as u64;
+        // Off the real-time path (the end of a run): a list of who still waits is fine.
+        let mut pending: Vec<usize> = (0..self.peers.len()).collect();
+        loop {
+            // A fresh id per round: a receiver drops the cut message of the last one.
+            self.fill(sample);
+            let mut behind = Vec::with_capacity(pending.len());
+            for i in pending {
+                match self.send_peer(i) {
+                    Ok(()) => self.stats.sent += 1,
+                    Err(e) if queue_full(e) && now_ns() < give_up => behind.push(i),
+                    Err(_) => self.stats.failed += 1,
+                }
+            }
+            if behind.is_empty() {
+                return;
+            }
+            pending = behind;
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 }
 
@@ -349,33 +372,6 @@ impl<T: Sample> Publish<T> for SockPub {
 
     fn stats(&self) -> SendStats {
         self.stats
-    }
-}
-
-impl SockPub {
-    /// Sends `sample` to every receiver, again every millisecond to those whose queue is
-    /// full, for at most `within`; each receiver counts once in the stats.
-    fn deliver_to_all<T: Sample>(&mut self, sample: &T, within: Duration) {
-        let give_up = now_ns() + within.as_nanos() as u64;
-        // Off the real-time path (the end of a run): a list of who still waits is fine.
-        let mut pending: Vec<usize> = (0..self.peers.len()).collect();
-        loop {
-            // A fresh id per round: a receiver drops the cut message of the last one.
-            self.fill(sample);
-            let mut behind = Vec::with_capacity(pending.len());
-            for i in pending {
-                match self.send_peer(i) {
-                    Ok(()) => self.stats.sent += 1,
-                    Err(e) if queue_full(e) && now_ns() < give_up => behind.push(i),
-                    Err(_) => self.stats.failed += 1,
-                }
-            }
-            if behind.is_empty() {
-                return;
-            }
-            pending = behind;
-            std::thread::sleep(Duration::from_millis(1));
-        }
     }
 }
 
