@@ -7,6 +7,30 @@
 use crate::axes::Axes;
 use crate::params::{CentrifugalCoefficient, Params, ParamsError};
 
+/// The terms of the angular accelerations at one state (see [`Model::acceleration_terms`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AccelerationTerms {
+    /// `f1(x1, x2)`, rad/s^2.
+    pub f1: Axes<f64>,
+    /// `g1(x1)`, 1/(kg m).
+    pub g1: Axes<f64>,
+    /// `rho1(x3)`, N.
+    pub thrust: Axes<f64>,
+    /// `(J_h(a_v), J_v)`, kg m^2.
+    pub inertia: Axes<f64>,
+    /// The rotor reactions of the duty, rad/s^2.
+    pub reaction: Axes<f64>,
+}
+
+impl AccelerationTerms {
+    /// The angular accelerations with the thrusts scaled by `thrust_scale` and a load torque
+    /// (N m) on top.
+    #[inline]
+    pub fn total(&self, thrust_scale: Axes<f64>, load_torque: Axes<f64>) -> Axes<f64> {
+        self.f1 + self.g1 * self.thrust * thrust_scale + load_torque / self.inertia + self.reaction
+    }
+}
+
 /// Momentum-form plant state `[a_h, a_v, H_h, H_v, u_hh, u_vv]`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MomentumState {
@@ -189,6 +213,7 @@ impl Model {
         }
     }
 
+    #[inline]
     pub fn rate_state(&self, x: &MomentumState) -> RateState {
         RateState {
             angle: x.angle,
@@ -312,14 +337,26 @@ impl Model {
         )
     }
 
-    /// The angular accelerations of the full model at `x` under `duty`: the control model's
+    /// The angular accelerations of the full model at `x` under `inp`: the control model's
     /// `f1 + g1 rho1(x3)` plus the rotor reactions, which is the whole of it (eq. 5-7; tested).
     #[inline]
     pub fn angular_acceleration(&self, x: &RateState, inp: &PlantInputs) -> Axes<f64> {
-        self.f1(x.angle, x.rate, x.rotor)
-            + self.g1(x.angle.v) * self.thrust(x.rotor) * inp.thrust_scale
-            + inp.load_torque / Axes::new(self.j_h(x.angle.v), self.j_v)
-            + self.rotor_reaction(x.angle.v, x.rotor, inp.duty)
+        self.acceleration_terms(x, inp.duty)
+            .total(inp.thrust_scale, inp.load_torque)
+    }
+
+    /// The terms of [`Model::angular_acceleration`] at `x` under `duty`, each evaluated once:
+    /// a caller that needs them one by one as well (the observer's SMDO, the plan's output)
+    /// gets the sum without evaluating the model twice.
+    #[inline]
+    pub fn acceleration_terms(&self, x: &RateState, duty: Axes<f64>) -> AccelerationTerms {
+        AccelerationTerms {
+            f1: self.f1(x.angle, x.rate, x.rotor),
+            g1: self.g1(x.angle.v),
+            thrust: self.thrust(x.rotor),
+            inertia: Axes::new(self.j_h(x.angle.v), self.j_v),
+            reaction: self.rotor_reaction(x.angle.v, x.rotor, duty),
+        }
     }
 
     /// Diagonal of `g1(x1)` (paper eq. 10), in 1/(kg m): angular acceleration per newton.

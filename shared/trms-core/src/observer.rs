@@ -427,29 +427,36 @@ impl Observer {
         self.rotor = self.rotor.zip(self.rotor_decay, |x, a| a * x)
             + (Axes::splat(1.0) - self.rotor_decay) * self.prev_duty;
         self.prev_duty = m.applied_duty;
+        // The model once at this state: the SMDO's terms, and the whole acceleration for the
+        // rate observer.
+        let terms = self.model.acceleration_terms(
+            &RateState {
+                angle,
+                rate,
+                rotor: self.rotor,
+            },
+            m.applied_duty,
+        );
         let reaction = if self.cfg.model_rotor_reaction {
-            self.model
-                .rotor_reaction(angle.v, self.rotor, m.applied_duty)
+            terms.reaction
         } else {
             Axes::splat(0.0)
         };
-        let f1 = self.model.f1(angle, rate, self.rotor) + reaction;
-        let g1 = self.model.g1(angle.v);
+        let f1 = terms.f1 + reaction;
+        let g1 = terms.g1;
         let input = match (self.cfg.smdo_input, prev_delta1) {
             (SmdoInput::Delta1, Some(d)) if d.is_finite() => d,
             _ => self.prev_thrust,
         };
         let (s, disturbance) = self.smdo.step(rate, f1, g1, input);
-        self.prev_thrust = self.model.thrust(self.rotor);
+        self.prev_thrust = terms.thrust;
         if self.cfg.rate_model_feedforward {
             self.prev_accel = f1 + g1 * self.prev_thrust;
         }
-        if let Rates::Model(_) = self.rates {
-            let a = self.model_acceleration(angle, rate, m.applied_duty);
-            if let Rates::Model(o) = &mut self.rates {
-                o.h.predict(a.h);
-                o.v.predict(a.v);
-            }
+        if let Rates::Model(o) = &mut self.rates {
+            let a = terms.total(Axes::splat(1.0), Axes::splat(0.0));
+            o.h.predict(a.h);
+            o.v.predict(a.v);
         }
         let e = Estimate {
             angle,

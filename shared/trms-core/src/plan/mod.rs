@@ -364,17 +364,17 @@ impl Planner {
             load_torque: self.load,
         };
         let slope = m.thrust_slope(st.rotor);
-        let reaction = m.rotor_reaction(st.angle.v, st.rotor, duty);
+        let terms = m.acceleration_terms(&st, duty);
         PlanSample {
             angle: st.angle,
             rate: st.rate,
-            accel: m.angular_acceleration(&st, &inp),
+            accel: terms.total(inp.thrust_scale, inp.load_torque),
             rotor: st.rotor,
             duty,
-            thrust: m.thrust(st.rotor),
+            thrust: terms.thrust,
             thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
-            reaction,
-            disturbance: self.load / Axes::new(m.j_h(st.angle.v), m.j_v),
+            reaction: terms.reaction,
+            disturbance: self.load / terms.inertia,
         }
     }
 }

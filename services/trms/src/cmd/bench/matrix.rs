@@ -91,8 +91,14 @@ impl Cells<'_> {
                 return Ok(());
             }
         }
-        let run: LoopRun = run_loop(s, &self.launcher, &mut |_| {})
-            .with_context(|| format!("cell {}", dir.display()))?;
+        let run: LoopRun = run_loop(s, &self.launcher, &mut |_| {}).with_context(|| {
+            format!(
+                "cell {} (the cells measured so far are kept in {}: the same command with \
+                 --resume runs only the missing ones)",
+                dir.display(),
+                self.out.display()
+            )
+        })?;
         run.write(&dir)?;
         self.done.push(run.result);
         self.bar.inc(1);
