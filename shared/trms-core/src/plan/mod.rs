@@ -296,7 +296,7 @@ impl Planner {
         let k = self.next_k;
         self.solve.tick(&self.model, &self.weights);
         let ramp = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
-        self.x = solve::simulate_block(&self.model, &self.x, ramp, self.load, self.dt, 1);
+        self.x = solve::step_tick(&self.model, &self.x, ramp, self.load, self.dt);
         self.next_k = k + 1;
     }
 

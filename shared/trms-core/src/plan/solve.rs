@@ -112,6 +112,26 @@ pub fn shift(u0: Axes<f64>, z: &[Axes<f64>; NK]) -> [Axes<f64>; NK] {
     std::array::from_fn(|i| duty_at(KNOTS[i] + 1, u0, z))
 }
 
+/// One tick of the model under a duty ramp `u0 -> u1`, by the explicit midpoint rule: the
+/// plan's own state between its block boundaries, where a step is 1 ms and RK4's accuracy is
+/// far below what the feedback corrects anyway, at half its cost.
+pub fn step_tick(
+    model: &Model,
+    x: &[f64; 6],
+    (u0, u1): (Axes<f64>, Axes<f64>),
+    load: Axes<f64>,
+    dt: f64,
+) -> [f64; 6] {
+    let inp = |duty| PlantInputs {
+        duty,
+        thrust_scale: Axes::splat(1.0),
+        load_torque: load,
+    };
+    let k1 = model.derivative(x, &inp(u0));
+    let k2 = model.derivative(&add(x, &k1, dt / 2.0), &inp(u0 + (u1 - u0) * 0.5));
+    add(x, &k2, dt)
+}
+
 /// One block of the model under a duty ramp `u0 -> u1`, by RK4.
 /// `load` is a constant torque on the momenta (the estimated disturbance), N m.
 pub fn simulate_block(
@@ -470,6 +490,37 @@ mod tests {
         // Shifting by one block keeps a ramp's values.
         let s = shift(u0, &z);
         assert!((s[6].h - duty_at(9, u0, &z).h).abs() < 1e-12);
+    }
+
+    /// The plan's tick by the midpoint rule stays on the RK4 trajectory: a second of a hard
+    /// manoeuvre (full tail duty one way, the main rotor spinning down, a load) ends within
+    /// 1e-6 of the angles' motion and 1e-4 of the other states' of what RK4 predicts: far
+    /// below an encoder count (1.5e-3 rad), and the plan restarts from it every block anyway.
+    #[test]
+    fn the_midpoint_tick_follows_rk4() {
+        let model = Model::default();
+        let (dt, load) = (1e-3, Axes::new(0.002, -0.01));
+        let x0 = [0.3, -0.4, 0.01, 0.0, 0.2, 0.9];
+        let (mut a, mut b) = (x0, x0);
+        for k in 0..1000 {
+            let ramp = (
+                Axes::new(0.7, 0.9 - 0.0005 * k as f64),
+                Axes::new(0.7, 0.9 - 0.0005 * (k + 1) as f64),
+            );
+            a = step_tick(&model, &a, ramp, load, dt);
+            b = simulate_block(&model, &b, ramp, load, dt, 1);
+        }
+        for i in 0..6 {
+            let moved = (b[i] - x0[i]).abs();
+            assert!(moved > 1e-3, "state {i} hardly moved: {moved}");
+            let tol = if i < 2 { 1e-6 } else { 1e-4 };
+            assert!(
+                (a[i] - b[i]).abs() < tol * moved,
+                "state {i}: {} vs {}",
+                a[i],
+                b[i]
+            );
+        }
     }
 
     /// The Hessian, formed row by row of `M` with the zero rows skipped, is bit for bit the
