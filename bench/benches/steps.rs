@@ -15,7 +15,7 @@ use trms_core::levant::{Levant1, Levant2};
 use trms_core::model::{Model, PlantInputs, RateState};
 use trms_core::plant::{Faults, Measurement, Plant};
 use trms_core::scenario::{Scenario, ScenarioName};
-use trms_core::sim::{build_loop, run_closed_loop};
+use trms_core::sim::{build_loop, run_built_loop, run_closed_loop};
 use trms_core::Axes;
 
 fn plant(c: &mut Criterion) {
@@ -152,6 +152,14 @@ fn scenario(c: &mut Criterion) {
         let sc = Scenario::new(name, &cfg.model().unwrap());
         g.bench_function(name.name(), |b| {
             b.iter(|| run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, 50.0, |_| {}).unwrap())
+        });
+        // As `trms sim` runs it: the planner's iterations on their worker thread.
+        g.bench_function(format!("{}_plan_worker", name.name()), |b| {
+            b.iter(|| {
+                let mut built = build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+                built.1.solve_plan_on_worker().unwrap();
+                run_built_loop(built, &cfg, &sc, 50.0, |_| {}).unwrap()
+            })
         });
     }
     g.finish();

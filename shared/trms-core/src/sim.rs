@@ -196,12 +196,25 @@ pub fn run_closed_loop(
     scenario: &Scenario,
     law: LawKind,
     duration_s: f64,
+    on_tick: impl FnMut(&TickRecord),
+) -> Result<RunSummary, SimError> {
+    let built = build_loop(cfg, scenario, law)?;
+    run_built_loop(built, cfg, scenario, duration_s, on_tick)
+}
+
+/// [`run_closed_loop`] with the observer and the controller of [`build_loop`] as the caller
+/// prepared them: e.g. with the planner's iterations on a worker thread
+/// ([`Controller::solve_plan_on_worker`]), bit for bit the same run on two cores.
+pub fn run_built_loop(
+    (mut observer, mut controller): (Observer, Controller),
+    cfg: &Config,
+    scenario: &Scenario,
+    duration_s: f64,
     mut on_tick: impl FnMut(&TickRecord),
 ) -> Result<RunSummary, SimError> {
     if !(duration_s > 0.0 && duration_s <= MAX_DURATION_S) {
         return Err(SimError::Duration(duration_s));
     }
-    let (mut observer, mut controller) = build_loop(cfg, scenario, law)?;
     let model = cfg.model()?;
     let dt = cfg.loop_.dt();
     let faults = scenario.faults.overlay(&cfg.faults);

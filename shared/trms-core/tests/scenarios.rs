@@ -9,7 +9,7 @@ use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::indices::Indices;
 use trms_core::scenario::{Scenario, ScenarioName};
-use trms_core::sim::{run_closed_loop, TickRecord};
+use trms_core::sim::{build_loop, run_built_loop, run_closed_loop, TickRecord};
 use trms_core::Axes;
 
 fn run(name: ScenarioName, law: LawKind) -> (Indices, Vec<TickRecord>) {
@@ -231,4 +231,25 @@ fn stabilize_is_stabilize_loe_without_its_fault() {
     let settled = mean(pitch(&plain, 40.0, 50.0).map(f64::abs));
     assert!(worst < 0.05, "max |pitch| over 20-50 s: {worst}");
     assert!(settled < 0.03, "mean |pitch| over 40-50 s: {settled}");
+}
+
+/// `trms sim` runs the planner's iterations on a worker thread, batch runs keep them inline:
+/// the same run tick for tick, bit for bit (records compared through `Debug`, which tells every
+/// two different floats apart and prints NaN alike), on a square with its segment changes.
+#[test]
+fn the_planners_worker_runs_the_same_scenario_bit_for_bit() {
+    let cfg = Config::default();
+    let sc = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
+    let (mut inline, mut worker) = (Vec::new(), Vec::new());
+    run_closed_loop(&cfg, &sc, LawKind::SmdoSmc, 25.0, |r| {
+        inline.push(format!("{r:?}"))
+    })
+    .unwrap();
+    let mut built = build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+    built.1.solve_plan_on_worker().unwrap();
+    run_built_loop(built, &cfg, &sc, 25.0, |r| worker.push(format!("{r:?}"))).unwrap();
+    assert_eq!(inline.len(), 25_001);
+    for (k, (a, b)) in inline.iter().zip(&worker).enumerate() {
+        assert_eq!(a, b, "tick {k}");
+    }
 }

@@ -18,6 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::PathBuf;
+use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::params::{Params, ParamsOverride};
@@ -143,7 +144,7 @@ fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<([f64; 4], bool)> {
         .into_iter()
         .enumerate()
     {
-        let (s, _) = simulate(cfg, sc, law, None, false)?;
+        let (s, _) = simulate(cfg, sc, law, None, false, PlanSolve::Inline)?;
         out[2 * j] = s.indices.error_index.h;
         out[2 * j + 1] = s.indices.error_index.v;
         bounded &= !s.diverged

@@ -7,11 +7,12 @@ use anyhow::{bail, Context};
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::model::RateState;
 use trms_core::scenario::{Scenario, ScenarioName};
-use trms_core::sim::{run_closed_loop, run_open_loop, TrajectoryRow};
+use trms_core::sim::{build_loop, run_built_loop, run_open_loop, TrajectoryRow};
 use trms_core::Axes;
 
 #[derive(Args)]
@@ -64,7 +65,14 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
         .parse()
         .map_err(anyhow::Error::msg)?;
     let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
-    let (summary, rows) = simulate(&cfg, name, law, a.duration, a.out.is_some())?;
+    let (summary, rows) = simulate(
+        &cfg,
+        name,
+        law,
+        a.duration,
+        a.out.is_some(),
+        PlanSolve::Worker,
+    )?;
     if let Some(dir) = &a.out {
         write_run_dir(dir, &summary, &rows)?;
     }
@@ -82,13 +90,17 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs one scenario; keeps the rows only when asked (a table run does not need them).
+/// Runs one scenario; keeps the rows only when asked (a table run does not need them). `plan`:
+/// where the planner's iterations run; on a worker thread the run takes a second core and is
+/// bit for bit the same, so only a run that has the machine to itself should ask for it (batch
+/// runs already keep every core busy with simulations).
 pub fn simulate(
     cfg: &Config,
     name: ScenarioName,
     law: LawKind,
     duration: Option<f64>,
     keep_rows: bool,
+    plan: PlanSolve,
 ) -> anyhow::Result<(SimSummary, Vec<TrajectoryRow>)> {
     let model = cfg.model()?;
     let scenario = Scenario::new(name, &model);
@@ -98,7 +110,14 @@ pub fn simulate(
     // A progress bar only for runs long enough to need one (and only on a terminal).
     let bar = (ticks > 2_000_000).then(|| indicatif::ProgressBar::new(ticks));
     let start = Instant::now();
-    let s = run_closed_loop(cfg, &scenario, law, duration_s, |r| {
+    let mut built = build_loop(cfg, &scenario, law)?;
+    if plan == PlanSolve::Worker {
+        built
+            .1
+            .solve_plan_on_worker()
+            .context("cannot start the planner's worker thread")?;
+    }
+    let s = run_built_loop(built, cfg, &scenario, duration_s, |r| {
         if keep_rows {
             rows.push(TrajectoryRow::from(r));
         }

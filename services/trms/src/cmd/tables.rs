@@ -14,6 +14,7 @@ use super::{load_config, par_map};
 use clap::Args;
 use serde::Serialize;
 use std::path::PathBuf;
+use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::scenario::ScenarioName;
@@ -170,12 +171,20 @@ pub fn run(a: TablesArgs) -> anyhow::Result<()> {
             c.sensor.noise_std_rad = std;
             c.sensor.seed = seed;
         }
-        simulate(&c, case.scenario, law, None, false).map(|r| r.0)
+        simulate(&c, case.scenario, law, None, false, PlanSolve::Inline).map(|r| r.0)
     });
     let fault_jobs: Vec<Column> = Column::ALL.to_vec();
     let fault_results = par_map(&fault_jobs, |col| {
         let (c, law) = col.setup(&cfg);
-        simulate(&c, ScenarioName::StabilizeLoe, law, None, false).map(|r| r.0)
+        simulate(
+            &c,
+            ScenarioName::StabilizeLoe,
+            law,
+            None,
+            false,
+            PlanSolve::Inline,
+        )
+        .map(|r| r.0)
     });
     let mut rows = Vec::new();
     for ((case, col), s) in jobs.iter().zip(results) {

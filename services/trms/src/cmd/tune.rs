@@ -19,6 +19,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use std::path::PathBuf;
+use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::scenario::ScenarioName;
@@ -165,7 +166,9 @@ fn evaluate(cfg: &Config, law: LawKind, a: &TuneArgs) -> Option<(f64, [f64; 4])>
 fn evaluate_one(cfg: &Config, law: LawKind, a: &TuneArgs) -> Option<(f64, [f64; 4])> {
     // The training cases only: never a scenario any table or test reports.
     let runs = par_map(&ScenarioName::TRAINING, |sc| {
-        simulate(cfg, *sc, law, None, false).ok().map(|r| r.0)
+        simulate(cfg, *sc, law, None, false, PlanSolve::Inline)
+            .ok()
+            .map(|r| r.0)
     });
     let mut obj = 0.0;
     let mut parts = [0.0; 4];
