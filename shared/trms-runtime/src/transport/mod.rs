@@ -58,7 +58,9 @@ pub trait Publish<T: Sample> {
     /// Publishes a message no receiver may miss (the end-of-run marker: without it a
     /// receiver times out instead of ending): a delivery that fails because the receiver is
     /// behind is tried again every millisecond, for at most `within`. May block, so never on
-    /// the real-time path. Each receiver counts once in the stats, sent or failed.
+    /// the real-time path. The stats count it as one `publish` would (sockets: once per
+    /// receiver, sent or failed); a receiver may get it twice (a retried iceoryx2 send, the
+    /// UDP copies), which ends it just the same.
     fn publish_reliably(&mut self, sample: &T, within: Duration);
     fn stats(&self) -> SendStats;
 }
