@@ -31,8 +31,9 @@ use trms_contract::topic::Topic;
 /// is bounded by the send buffer (these stay under the default 208 KiB).
 const UDP_CHUNK: usize = 65_000;
 const UDS_CHUNK: usize = 131_072;
-/// Copies of a message no receiver may miss, over UDP.
-const UDP_COPIES: usize = 5;
+/// The first gap between the copies of a message no receiver may miss, over UDP (the gaps
+/// double from there).
+const UDP_FIRST_GAP: Duration = Duration::from_millis(10);
 /// How often a publisher retries a receiver it cannot reach.
 pub const RECONNECT: Duration = Duration::from_millis(10);
 
@@ -357,15 +358,25 @@ impl<T: Sample> Publish<T> for SockPub {
     fn publish_reliably(&mut self, sample: &T, within: Duration) {
         self.deliver_to_all(sample, within);
         // UDP drops a datagram a full receiver cannot take without telling the sender, so
-        // no retry can know: a few copies, 10 ms apart, are what gets through (a receiver
-        // ends at the first; the stats count the first).
+        // no retry can know: copies are what gets through, at doubling gaps until `within`
+        // (0, 10, 30, 70 ... ms, the last at `within`), so that a receiver stalled for up to
+        // `within` still finds one (it ends at the first; the stats count the first). The
+        // copies stop early once no receiver is left to take them.
         if self.kind == Transport::Udp {
-            for _ in 1..UDP_COPIES {
-                std::thread::sleep(Duration::from_millis(10));
+            let (start, mut gap) = (now_ns(), UDP_FIRST_GAP.as_nanos() as u64);
+            let end = start + within.as_nanos() as u64;
+            let mut at = start + gap;
+            while at <= end {
+                crate::clock::sleep_until(at);
                 self.fill(sample);
-                for i in 0..self.peers.len() {
-                    let _ = self.send_peer(i);
+                let reached = (0..self.peers.len())
+                    .filter(|&i| self.send_peer(i).is_ok())
+                    .count();
+                if reached == 0 || at == end {
+                    break;
                 }
+                gap *= 2;
+                at = (at + gap).min(end);
             }
         }
     }

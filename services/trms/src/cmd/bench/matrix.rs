@@ -7,7 +7,7 @@ use crate::plot;
 use anyhow::{bail, Context};
 use clap::Args;
 use std::path::{Path, PathBuf};
-use trms_bench::driver::{run_loop, Launcher, LoopResult, LoopRun};
+use trms_bench::driver::{run_loop, BenchError, Launcher, LoopResult, LoopRun};
 use trms_bench::report::{self, Machine, MatrixReport};
 use trms_bench::spec::LoopSpec;
 use trms_contract::stack::{Transport, Wait};
@@ -91,7 +91,22 @@ impl Cells<'_> {
                 return Ok(());
             }
         }
-        let run: LoopRun = run_loop(s, &self.launcher, &mut |_| {}).with_context(|| {
+        // A cell that fails is measured once more: on an overloaded machine a stage can starve
+        // long enough to miss the end of a UDP run, which says nothing about the other cells.
+        // The first failure is reported, never hidden.
+        let first = match run_loop(s.clone(), &self.launcher, &mut |_| {}) {
+            Err(e) if !matches!(e, BenchError::Interrupted) => {
+                self.bar.suspend(|| {
+                    eprintln!(
+                        "warning: cell {} failed ({e}); measuring it once more",
+                        dir.display()
+                    )
+                });
+                run_loop(s, &self.launcher, &mut |_| {})
+            }
+            done => done,
+        };
+        let run: LoopRun = first.with_context(|| {
             format!(
                 "cell {} (the cells measured so far are kept in {}: the same command with \
                  --resume runs only the missing ones)",
