@@ -8,9 +8,11 @@
 //! transport failure, 4 upstream silent (see `trms_runtime::silence`).
 
 mod assemble;
+mod end;
 mod outputs;
 
 use assemble::{Assembler, Tick};
+use end::{Poll, RunEnd};
 use outputs::{next_segment, Outputs};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -169,7 +171,7 @@ fn log_until_end(
     (hb, stop, dir, rate_hz): (&Heartbeat, &std::sync::atomic::AtomicBool, &Path, f64),
     mut silence: Silence,
 ) -> Result<i32, TransportError> {
-    let mut ended = false;
+    let mut end = RunEnd::default();
     let mut polls = 0u64;
     let mut backlog = 0;
     while !stopped(stop) {
@@ -198,14 +200,19 @@ fn log_until_end(
             asm.estimate(e);
             out.sample(e);
         })?;
-        let (c_any, _) = drain(&mut *inputs.command, |c| {
+        let (c_any, c_end) = drain(&mut *inputs.command, |c| {
             asm.command(c);
             out.sample(c);
         })?;
         backlog = m_any.max(e_any).max(c_any);
         let any = backlog > 0;
-        ended |= m_end;
-        asm.assemble(ended && !any, |t| match t {
+        let complete = end.complete_after(Poll {
+            now_ns: now_ns(),
+            plant_marker: m_end,
+            chain_marker: c_end,
+            any,
+        });
+        asm.assemble(complete, |t| match t {
             Tick::Row(rec, c) => {
                 acc.push(rec.k, rec.reference.raw, rec.truth.angle, rec.applied);
                 out.row(
@@ -224,7 +231,7 @@ fn log_until_end(
                 + asm.estimate.missed
                 + asm.command.missed,
         });
-        if ended && !any {
+        if complete {
             return Ok(exit::OK);
         }
         if any {
