@@ -110,6 +110,7 @@ fn observer_controller(c: &mut Criterion) {
                     m.angle.h = 1e-4 * (k % 100) as f64;
                     let e = o.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
                     black_box(c2.step(k, &e));
+                    c2.after_output();
                 }
                 thread_cpu() - t0
             })

@@ -10,14 +10,14 @@ use trms_contract::samples::{CommandV2, EstimateV2, Stamp};
 use trms_contract::stack::PlanSolve;
 use trms_contract::summary::ControllerSummary;
 use trms_contract::topic::ServiceId;
-use trms_core::control::LawKind;
+use trms_core::control::{Controller, LawKind};
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::sim::build_loop;
 use trms_runtime::clock::now_ns;
-use trms_runtime::health::Figures;
+use trms_runtime::health::{Figures, HealthReporter};
 use trms_runtime::latency::Latency;
 use trms_runtime::service::{exit, load, parse_args, write_report, OrExit};
-use trms_runtime::stage::StageService;
+use trms_runtime::stage::{StageService, Step};
 use trms_runtime::transport::{Endpoint, Ports};
 use trms_runtime::waiter::Position;
 
@@ -35,6 +35,40 @@ struct Args {
 fn main() {
     // The ports drop at the end of `run`, which removes their shared memory.
     std::process::exit(run());
+}
+
+/// The controller's step in the stage loop: the command, then (once it is out) the planner's
+/// wake-up, which must not delay it.
+struct ControllerStage {
+    ctl: Controller,
+    /// The step alone, input in hand to command computed.
+    compute: Latency,
+    /// The first sample of this process starts the controller afresh, as a gap does.
+    fresh: bool,
+}
+
+impl Step<EstimateV2, CommandV2> for ControllerStage {
+    fn step(&mut self, e: &EstimateV2, after_gap: bool, health: &mut HealthReporter) -> CommandV2 {
+        if after_gap {
+            self.ctl.restart();
+        }
+        let restarted = std::mem::take(&mut self.fresh) || after_gap;
+        let t0 = now_ns();
+        let (r, c) = self.ctl.step(e.stamp.seq, &e.estimate());
+        let dt = now_ns().saturating_sub(t0);
+        self.compute.record(dt);
+        health.tick(Figures {
+            processed: self.compute.h.len(),
+            last_seq: e.stamp.seq,
+            deadline_misses: self.compute.deadline_misses,
+            missing: 0,
+        });
+        CommandV2::new(Stamp::default(), &c, &r, dt, restarted)
+    }
+
+    fn after_publish(&mut self) {
+        self.ctl.after_output();
+    }
 }
 
 fn run() -> i32 {
@@ -56,26 +90,13 @@ fn run() -> i32 {
         Position::Estimate,
     )
     .or_exit(exit::IPC);
-    let mut compute = Latency::new(cfg.stack.deadlines_us.controller * 1000);
-    // The first sample of this process starts the controller afresh, as a gap does.
-    let mut fresh = true;
-    let code = svc.run(|e, after_gap, health| {
-        if after_gap {
-            ctl.restart();
-        }
-        let restarted = std::mem::take(&mut fresh) || after_gap;
-        let t0 = now_ns();
-        let (r, c) = ctl.step(e.stamp.seq, &e.estimate());
-        let dt = now_ns().saturating_sub(t0);
-        compute.record(dt);
-        health.tick(Figures {
-            processed: compute.h.len(),
-            last_seq: e.stamp.seq,
-            deadline_misses: compute.deadline_misses,
-            missing: 0,
-        });
-        CommandV2::new(Stamp::default(), &c, &r, dt, restarted)
-    });
+    let mut stage = ControllerStage {
+        ctl,
+        compute: Latency::new(cfg.stack.deadlines_us.controller * 1000),
+        fresh: true,
+    };
+    let code = svc.run(&mut stage);
+    let compute = stage.compute;
     let s = ControllerSummary {
         stage: svc.report(),
         controller_compute_us: compute.summary(),

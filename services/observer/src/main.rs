@@ -11,7 +11,7 @@ use trms_contract::summary::ObserverSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::Axes;
 use trms_runtime::clock::now_ns;
-use trms_runtime::health::Figures;
+use trms_runtime::health::{Figures, HealthReporter};
 use trms_runtime::latency::Latency;
 use trms_runtime::service::{exit, load, parse_args, write_report, OrExit};
 use trms_runtime::stage::StageService;
@@ -56,43 +56,45 @@ fn run() -> i32 {
     let mut last_cmd: Option<CommandV2> = None;
     // The first sample of this process starts the observer afresh; a gap restarts it.
     let mut last_k: Option<u64> = None;
-    let code = svc.run(|m, after_gap, health| {
-        let k = m.stamp.seq;
-        let start = match last_k {
-            None => Start::NewProcess,
-            Some(l) if after_gap => {
-                obs.restart_after_gap(k.saturating_sub(l + 1));
-                Start::AfterGap
-            }
-            Some(_) => Start::Continuing,
-        };
-        last_k = Some(k);
-        while let Ok(Some(c)) = cmds.try_receive() {
-            if let Msg::Whole(c) = c {
-                if last_cmd.is_none_or(|l| c.stamp.seq > l.stamp.seq) {
-                    last_cmd = Some(c);
+    let code = svc.run(
+        &mut |m: &MeasurementV1, after_gap: bool, health: &mut HealthReporter| {
+            let k = m.stamp.seq;
+            let start = match last_k {
+                None => Start::NewProcess,
+                Some(l) if after_gap => {
+                    obs.restart_after_gap(k.saturating_sub(l + 1));
+                    Start::AfterGap
+                }
+                Some(_) => Start::Continuing,
+            };
+            last_k = Some(k);
+            while let Ok(Some(c)) = cmds.try_receive() {
+                if let Msg::Whole(c) = c {
+                    if last_cmd.is_none_or(|l| c.stamp.seq > l.stamp.seq) {
+                        last_cmd = Some(c);
+                    }
                 }
             }
-        }
-        let prev = last_cmd
-            .filter(|c| k > 0 && c.stamp.seq == k - 1)
-            .map(|c| Axes::new(c.delta1[0], c.delta1[1]));
-        if k > 0 && prev.is_none() {
-            without_cmd += 1;
-        }
-        let t0 = now_ns();
-        let (e, levant_ns) = obs.step_timed(&m.measurement(), prev, now_ns);
-        let dt = now_ns().saturating_sub(t0);
-        compute.record(dt);
-        levant.record(levant_ns);
-        health.tick(Figures {
-            processed: compute.h.len(),
-            last_seq: k,
-            deadline_misses: compute.deadline_misses,
-            missing: without_cmd,
-        });
-        EstimateV2::new(Stamp::default(), &e, dt, levant_ns, prev, start)
-    });
+            let prev = last_cmd
+                .filter(|c| k > 0 && c.stamp.seq == k - 1)
+                .map(|c| Axes::new(c.delta1[0], c.delta1[1]));
+            if k > 0 && prev.is_none() {
+                without_cmd += 1;
+            }
+            let t0 = now_ns();
+            let (e, levant_ns) = obs.step_timed(&m.measurement(), prev, now_ns);
+            let dt = now_ns().saturating_sub(t0);
+            compute.record(dt);
+            levant.record(levant_ns);
+            health.tick(Figures {
+                processed: compute.h.len(),
+                last_seq: k,
+                deadline_misses: compute.deadline_misses,
+                missing: without_cmd,
+            });
+            EstimateV2::new(Stamp::default(), &e, dt, levant_ns, prev, start)
+        },
+    );
     let s = ObserverSummary {
         stage: svc.report(),
         without_previous_command: without_cmd,

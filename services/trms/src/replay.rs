@@ -304,6 +304,7 @@ pub fn replay(
         // a what-if feeds it the replayed one.
         let est = if what_if { e } else { rec_e.estimate() };
         let (r, c) = ctl.step(k, &est);
+        ctl.after_output();
         prev_cmd = Some(c);
         prev_seq = Some(k);
         out.commands_compared += 1;

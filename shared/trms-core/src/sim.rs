@@ -245,6 +245,7 @@ pub fn run_built_loop(
         let measurement = sensor.measure(&truth, applied);
         let estimate = observer.step(&measurement, prev.map(|c| c.delta1));
         let (reference, command) = controller.step(k, &estimate);
+        controller.after_output();
         acc.push(k, reference.raw, truth.angle, applied);
         if let Some(r) = &mut recovery {
             r.push(k as f64 * dt, reference.raw - truth.angle);

@@ -79,13 +79,31 @@ pub struct StageIo<'a, I: Sample, O: Sample> {
     pub waiter: &'a mut Waiter,
 }
 
-/// Runs the stage until the end of the run. `step(input, after_gap)` computes the output
-/// of one input (its stamp is set here).
+/// What a stage computes. The loop publishes the output between the two calls, so what
+/// [`Step::after_publish`] does (e.g. waking a helper thread, a system call) never delays it.
+/// A closure `|input, after_gap, health| output` is a step with nothing to do after.
+pub trait Step<I, O> {
+    /// The output of one input (its stamp is set by the loop); `after_gap`: the input
+    /// follows a gap, the step functions start again.
+    fn step(&mut self, input: &I, after_gap: bool, health: &mut HealthReporter) -> O;
+    /// Runs right after the output of [`Step::step`] is published.
+    fn after_publish(&mut self) {}
+}
+
+impl<I, O, F: FnMut(&I, bool, &mut HealthReporter) -> O> Step<I, O> for F {
+    fn step(&mut self, input: &I, after_gap: bool, health: &mut HealthReporter) -> O {
+        self(input, after_gap, health)
+    }
+}
+
+/// Runs the stage until the end of the run: each input through `step`, its output
+/// published (the stamp set here), then `step`'s after-publish work.
 pub fn run_stage<I: Sample, O: Sample>(
     io: StageIo<'_, I, O>,
     life: StageLife<'_>,
     stats: &mut StageStats,
-    mut step: impl FnMut(&I, bool) -> O,
+    health: &mut HealthReporter,
+    step: &mut impl Step<I, O>,
 ) -> Result<StageEnd, TransportError> {
     let StageIo { rx, tx, waiter } = io;
     let mut silence = life.silence;
@@ -131,7 +149,7 @@ pub fn run_stage<I: Sample, O: Sample>(
             waiter.learn(st.scheduled_ns, st.published_ns, arrived);
             due = Some(st.scheduled_ns + life.period_ns);
         }
-        let mut out = step(&input, gap);
+        let mut out = step.step(&input, gap, health);
         let published = now_ns();
         *out.stamp_mut() = Stamp {
             seq: st.seq,
@@ -140,6 +158,7 @@ pub fn run_stage<I: Sample, O: Sample>(
         };
         tx.publish(&out);
         stats.send.record_since(published);
+        step.after_publish();
         stats.processed += 1;
         life.heartbeat.progress();
     }
@@ -191,14 +210,12 @@ impl<I: Sample, O: Sample> StageService<I, O> {
     }
 
     /// Runs the stage loop with `step` (see [`run_stage`]); the service's exit code.
-    pub fn run(&mut self, step: impl FnMut(&I, bool, &mut HealthReporter) -> O) -> i32 {
+    pub fn run(&mut self, step: &mut impl Step<I, O>) -> i32 {
         let s = &self.ports.config().stack;
         let period_ns = match s.mode {
             Mode::Realtime => (self.ports.config().core.loop_.dt() * 1e9).round() as u64,
             Mode::Lockstep => 0,
         };
-        let health = &mut self.health;
-        let mut step = step;
         let end = run_stage(
             StageIo {
                 rx: &mut *self.rx,
@@ -212,7 +229,8 @@ impl<I: Sample, O: Sample> StageService<I, O> {
                 silence: Silence::new(now_ns(), Duration::from_millis(s.wait_for_peers_ms)),
             },
             &mut self.stats,
-            |i, gap| step(i, gap, health),
+            &mut self.health,
+            step,
         );
         self.heartbeat.stopping();
         match end {

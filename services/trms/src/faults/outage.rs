@@ -164,6 +164,7 @@ fn outage_run(
         }
         if !out {
             let (r, c) = st.controller.step(k, &estimate);
+            st.controller.after_output();
             (st.sent, last) = (Some(c), Some((r, c)));
         }
         let (reference, command) = last.unwrap();

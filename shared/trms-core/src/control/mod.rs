@@ -137,6 +137,18 @@ impl Controller {
         }
     }
 
+    /// The part of the last step that may wait until its command is out: waking the planner's
+    /// worker for the iteration the step handed it (a system call that would otherwise
+    /// delay one command in a hundred by 5-25 us). Loops call it after publishing each
+    /// command; one that does not only loses the overlap (the worker is woken when the loop
+    /// next waits for it). Without a worker, nothing to do.
+    #[inline]
+    pub fn after_output(&mut self) {
+        if let Some(p) = &mut self.planner {
+            p.after_output();
+        }
+    }
+
     pub fn has_planner(&self) -> bool {
         self.planner.is_some()
     }

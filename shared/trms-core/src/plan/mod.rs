@@ -197,6 +197,13 @@ impl Planner {
         Ok(())
     }
 
+    /// Wakes the worker for the iteration the last tick handed it, if any (see
+    /// [`SolveRunner::wake`]): call it once the tick's output is out.
+    #[inline]
+    pub fn after_output(&mut self) {
+        self.solve.wake();
+    }
+
     fn block_s(&self) -> f64 {
         self.block_ticks as f64 * self.dt
     }
@@ -477,7 +484,9 @@ mod tests {
     }
 
     /// The worker thread plans bit for bit as the loop thread does, also when it takes over
-    /// an iteration in progress, through segment changes and a gap.
+    /// an iteration in progress, through segment changes and a gap, and also when the loop
+    /// does not wake it after its output (from tick 7000: the loop's wait for the worker
+    /// then wakes it).
     #[test]
     fn a_worker_plans_the_same_bit_for_bit() {
         let (seg, mut inline, mut worker, x0) =
@@ -497,6 +506,9 @@ mod tests {
                     worker.sample(k, seg, d),
                     "tick {k}"
                 );
+                if k < 7000 {
+                    worker.after_output();
+                }
             }
         }
         // A reset (a restarted controller) on the worker as on the loop.
@@ -508,6 +520,7 @@ mod tests {
                 worker.sample(k, seg, d),
                 "tick {k}"
             );
+            worker.after_output();
         }
     }
 

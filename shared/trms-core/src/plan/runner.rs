@@ -12,8 +12,10 @@
 //! `robust`, `tune`) keep it inline; the controller service and replay use the worker.
 //!
 //! The loop never locks and never allocates here. Handing an iteration over is two atomic
-//! stores and a wake-up of the parked worker (one futex call per block, 10 per second by
-//! default); adopting it is one atomic load. The loop waits in two cases, in short sleeps
+//! stores; the wake-up of the parked worker (a futex call, 10 per second by default, which
+//! on this VM costs 5-25 us: the other core must be interrupted) waits for
+//! [`SolveRunner::wake`], which a loop calls once its output is out, so that the wake-up
+//! never delays a command. Adopting an iteration is one atomic load. The loop waits in two cases, in short sleeps
 //! after a brief spin so that a real-time loop thread cannot starve the worker: a worker that
 //! has not finished when the block ends (it had no CPU for a whole block), and a new iteration
 //! begun while the worker is still at the last one (a new segment or a re-start of the plan
@@ -71,6 +73,16 @@ impl SolveRunner {
         s.is_ready().then(|| s.result())
     }
 
+    /// Wakes the worker for the iteration [`SolveRunner::begin`] handed it, if it is not
+    /// awake yet. A loop that never calls this only loses the overlap: a loop that waits for
+    /// the worker wakes it first.
+    #[inline]
+    pub fn wake(&mut self) {
+        if let Self::Worker(w) = self {
+            w.wake();
+        }
+    }
+
     /// Forgets the iteration in progress, as a fresh planner would have none.
     pub fn clear(&mut self, block_s: f64) {
         match self {
@@ -107,6 +119,8 @@ const STOP: u8 = 2;
 pub struct Worker {
     slot: Arc<Slot>,
     thread: Option<JoinHandle<()>>,
+    /// An iteration was handed over and the worker not yet woken for it.
+    wake_pending: bool,
 }
 
 impl std::fmt::Debug for Worker {
@@ -135,6 +149,7 @@ impl Worker {
         Ok(Self {
             slot,
             thread: Some(thread),
+            wake_pending: false,
         })
     }
 
@@ -147,11 +162,12 @@ impl Worker {
         unsafe { &mut *self.slot.solve.get() }
     }
 
-    /// Waits until the worker has let go of the solve (true) or has died (false). Spins
-    /// briefly (the worker is about to finish), then yields (a worker on this core gets it),
-    /// then sleeps in short steps (a real-time caller yields only to its own priority, a
-    /// sleep to everyone).
-    fn handed_back(&self) -> bool {
+    /// Waits until the worker has let go of the solve (true) or has died (false). Wakes it if
+    /// it still sleeps, spins briefly (the worker is about to finish), then yields (a worker
+    /// on this core gets it), then sleeps in short steps (a real-time caller yields only to
+    /// its own priority, a sleep to everyone).
+    fn handed_back(&mut self) -> bool {
+        self.wake();
         let mut polls = 0u32;
         while self.slot.state.load(Ordering::Acquire) != OWNED {
             polls += 1;
@@ -180,8 +196,14 @@ impl Worker {
     fn begin(&mut self, begin: impl FnOnce(&mut Solve)) {
         begin(self.stopped());
         self.slot.state.store(QUEUED, Ordering::Release);
-        if let Some(t) = &self.thread {
-            t.thread().unpark();
+        self.wake_pending = true;
+    }
+
+    fn wake(&mut self) {
+        if std::mem::take(&mut self.wake_pending) {
+            if let Some(t) = &self.thread {
+                t.thread().unpark();
+            }
         }
     }
 }
