@@ -3,7 +3,7 @@
 //! the documented fields, bad input is refused, and nothing is left in shared memory or /tmp.
 
 use std::process::{Command, Stdio};
-use trms_system_tests::{bin, shm_entries, Scratch};
+use trms_system_tests::{bin, shm_entries, Guard, Scratch};
 
 /// Runs `trms bench ...` and returns (stdout, stderr, success, pid).
 fn bench(args: &[&str]) -> (String, String, bool, u32) {
@@ -225,4 +225,90 @@ fn quick_matrix_writes_the_whole_report() {
         }
     }
     assert!(leftovers(pid).is_empty(), "left {:?}", leftovers(pid));
+}
+
+/// The pid of the process named `comm` below `ancestor` (its child or grandchild).
+fn descendant(ancestor: u32, comm: &str) -> Option<u32> {
+    let parent = |pid: u32| -> Option<(String, u32)> {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        let (name, rest) = stat.split_once(" (")?.1.rsplit_once(") ")?;
+        Some((name.to_string(), rest.split(' ').nth(1)?.parse().ok()?))
+    };
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let (name, mut up) = parent(pid)?;
+        if name != comm {
+            return None;
+        }
+        for _ in 0..3 {
+            if up == ancestor {
+                return Some(pid);
+            }
+            up = parent(up)?.1;
+        }
+        None
+    })
+}
+
+/// Over UDP, a receiver that lost every copy of the end-of-run marker still ends cleanly:
+/// the observer is stopped from the start of the loop until a second and a half after its
+/// end, so its full queue drops the marker and all its copies; it then drains the stale
+/// measurements and ends by the mark the plant left beside the sockets, instead of waiting
+/// out its silence limit and failing the run (exit 4).
+#[test]
+fn a_udp_receiver_that_lost_the_marker_still_ends_the_run_cleanly() {
+    use nix::sys::signal::{kill, Signal};
+    use nix::unistd::Pid;
+    // Stopped (SIGTERM, then SIGKILL) if the test fails half-way.
+    let child = Guard(Some(
+        Command::new(bin("trms"))
+            .args(["bench", "loop", "--transport", "udp", "--payload", "4096"])
+            .args(["--duration", "2", "--json"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start trms bench"),
+    ));
+    let bench_pid = child.id();
+    // Once the observer is wired (the plant starts its loop then), stop it.
+    let t0 = std::time::Instant::now();
+    let observer = loop {
+        let ready = std::fs::read_dir(std::env::temp_dir())
+            .unwrap()
+            .flatten()
+            .filter(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                n.starts_with(&format!("trmsb.{bench_pid}."))
+            })
+            .any(|e| e.path().join("s").join("ready.observer").exists());
+        if let (true, Some(p)) = (ready, descendant(bench_pid, "trms-observer")) {
+            break p;
+        }
+        assert!(t0.elapsed().as_secs() < 60, "the observer never got ready");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    /// Continues the observer, also when the test fails while it is stopped.
+    struct Continue(Pid);
+    impl Drop for Continue {
+        fn drop(&mut self) {
+            let _ = kill(self.0, Signal::SIGCONT);
+        }
+    }
+    let stopped = Continue(Pid::from_raw(observer as i32));
+    kill(stopped.0, Signal::SIGSTOP).unwrap();
+    // The 2 s loop, then the copies' second, then half a second more.
+    std::thread::sleep(std::time::Duration::from_millis(3500));
+    drop(stopped);
+    let o = child.finish();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    // The stop took: the observer's queue overflowed, it got less than half the measurements.
+    assert!(num(&v, &["hop_us", "measurement", "count"]) < 1000.0, "{v}");
+    assert!(
+        leftovers(bench_pid).is_empty(),
+        "{:?}",
+        leftovers(bench_pid)
+    );
 }

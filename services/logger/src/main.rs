@@ -206,9 +206,11 @@ fn log_until_end(
         })?;
         backlog = m_any.max(e_any).max(c_any);
         let any = backlog > 0;
+        // A poll without samples after samples: the plant's marker may have been lost (UDP).
+        let lost_marker = !any && silence.has_heard() && inputs.measurement.ended_out_of_band();
         let complete = end.complete_after(Poll {
             now_ns: now_ns(),
-            plant_marker: m_end,
+            plant_marker: m_end || lost_marker,
             chain_marker: c_end,
             any,
         });

@@ -36,6 +36,11 @@ impl Silence {
         self.heard = true;
     }
 
+    /// Whether upstream has spoken at all.
+    pub fn has_heard(&self) -> bool {
+        self.heard
+    }
+
     /// How long the current silence may last.
     pub fn limit(&self) -> Duration {
         if self.heard {

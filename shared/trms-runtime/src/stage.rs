@@ -124,6 +124,11 @@ pub fn run_stage<I: Sample, O: Sample>(
         })?;
         life.heartbeat.alive();
         let Some(input) = got else {
+            // A whole turn without input: the marker may have been lost (UDP).
+            if silence.has_heard() && rx.ended_out_of_band() {
+                tx.publish_reliably(&O::end_of_run(now_ns(), now_ns()), END_OF_RUN_PATIENCE);
+                return Ok(StageEnd::EndOfRun);
+            }
             if silence.too_long(now_ns()) {
                 return Ok(StageEnd::UpstreamSilent(silence.reason(I::TOPIC.name())));
             }

@@ -283,3 +283,35 @@ fn a_message_after_a_cut_chunked_one_arrives_whole() {
         other => panic!("message 2 was lost: {other:?}"),
     }
 }
+
+#[test]
+fn over_udp_a_receiver_that_lost_every_copy_of_the_marker_still_learns_of_the_end() {
+    let cfg = config(Transport::Udp, "oob", 4096);
+    let _clean = Clean(cfg.clone());
+    let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
+    let mut rx = rx_ports
+        .subscriber::<MeasurementV1>(Wake::Polled, 16)
+        .unwrap();
+    let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
+    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    assert!(!rx.ended_out_of_band());
+    // A receiver that reads nothing while the marker goes: its queue is full throughout
+    // (16 MB against a receive buffer of at most a few MB), so every copy is dropped.
+    for seq in 0..4000 {
+        tx.publish(&sample(seq));
+    }
+    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_millis(50));
+    assert_eq!(
+        markers_in(&mut *rx),
+        0,
+        "a copy got through: the queue was not full"
+    );
+    assert!(rx.ended_out_of_band(), "no mark outside the datagrams");
+    // The next publisher of the topic (a new run, a restarted plant) removes the old mark.
+    drop(tx);
+    let _next = tx_ports.publisher::<MeasurementV1>().unwrap();
+    assert!(
+        !rx.ended_out_of_band(),
+        "an old mark would end the next run"
+    );
+}

@@ -74,6 +74,15 @@ pub trait Subscribe<T: Sample> {
     /// Blocks until a message arrives, at most `timeout`, and returns it; `None` on timeout
     /// (or a spurious wake-up).
     fn receive_blocking(&mut self, timeout: Duration) -> Result<Option<Msg<T>>, TransportError>;
+    /// Whether the publisher has ended the run by a mark outside the messages: the socket
+    /// transports leave a file beside the sockets, since UDP drops every copy of the
+    /// end-of-run marker that a receiver starved for more than a second cannot take, without
+    /// telling the sender. A file-system call: ask only after a silence, and only once
+    /// this publisher has been heard (the publisher removes an older mark when it opens).
+    /// iceoryx2 loses no marker (see [`Publish::publish_reliably`]): never.
+    fn ended_out_of_band(&self) -> bool {
+        false
+    }
 }
 
 /// A loop receiver's own queue: a late sample is a stale sample.

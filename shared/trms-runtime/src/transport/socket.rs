@@ -79,6 +79,12 @@ fn address(dir: &Path, topic: Topic, who: &Endpoint, kind: Transport) -> PathBuf
     dir.join(format!("{}.{}.{ext}", topic.name(), who.name()))
 }
 
+/// The file a publisher of `topic` leaves when it ends the run: the end-of-run mark outside
+/// the datagrams, which UDP may drop (see [`Subscribe::ended_out_of_band`]).
+fn ended_mark(dir: &Path, topic: Topic) -> PathBuf {
+    dir.join(format!("{}.ended", topic.name()))
+}
+
 impl Dir {
     pub fn new(cfg: &StackConfig) -> Result<Self, TransportError> {
         let path = cfg.stack.socket_dir();
@@ -106,8 +112,12 @@ impl Dir {
                 retry_at_ns: 0,
             })
             .collect();
+        // A mark an earlier run (or process) left must not end this one.
+        let ended = ended_mark(&self.path, T::TOPIC);
+        let _ = std::fs::remove_file(&ended);
         Ok(Box::new(SockPub {
             kind: self.kind,
+            ended,
             peers,
             buf: vec![0u8; len],
             chunks: len.div_ceil(chunk_size(self.kind)),
@@ -169,6 +179,7 @@ impl Dir {
             pad: padding(cfg.stack.payload_bytes, std::mem::size_of::<T>()),
             timeout: None,
             carried: None,
+            ended: ended_mark(&self.path, T::TOPIC),
             path,
             _t: std::marker::PhantomData,
         }))
@@ -239,6 +250,8 @@ fn connect_udp(p: &Path) -> Option<Sock> {
 
 struct SockPub {
     kind: Transport,
+    /// The end-of-run mark this publisher leaves ([`ended_mark`]).
+    ended: PathBuf,
     peers: Vec<Peer>,
     buf: Vec<u8>,
     chunks: usize,
@@ -356,6 +369,11 @@ impl<T: Sample> Publish<T> for SockPub {
     }
 
     fn publish_reliably(&mut self, sample: &T, within: Duration) {
+        // The mark first: a receiver starved past every copy below finds it once it has
+        // drained its queue and heard nothing more for a while.
+        if let Err(e) = std::fs::write(&self.ended, b"") {
+            eprintln!("warning: cannot write {}: {e}", self.ended.display());
+        }
         self.deliver_to_all(sample, within);
         // UDP drops a datagram a full receiver cannot take without telling the sender, so
         // no retry can know: copies are what gets through, at doubling gaps until `within`
@@ -399,6 +417,8 @@ struct SockSub<T> {
     carried: Option<(u32, usize)>,
     /// The socket or port file to remove when done.
     path: PathBuf,
+    /// The publisher's end-of-run mark ([`ended_mark`]).
+    ended: PathBuf,
     _t: std::marker::PhantomData<T>,
 }
 
@@ -497,6 +517,10 @@ impl<T: Sample> SockSub<T> {
 }
 
 impl<T: Sample> Subscribe<T> for SockSub<T> {
+    fn ended_out_of_band(&self) -> bool {
+        self.ended.exists()
+    }
+
     #[inline]
     fn try_receive(&mut self) -> Result<Option<Msg<T>>, TransportError> {
         Ok(self
