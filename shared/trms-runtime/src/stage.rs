@@ -81,7 +81,8 @@ pub struct StageIo<'a, I: Sample, O: Sample> {
 
 /// What a stage computes. The loop publishes the output between the two calls, so what
 /// [`Step::after_publish`] does (e.g. waking a helper thread, a system call) never delays it.
-/// A closure `|input, after_gap, health| output` is a step with nothing to do after.
+/// A closure `|input: &I, after_gap: bool, health: &mut HealthReporter| output` (the types
+/// written out: they are not inferred through the trait) is a step with nothing to do after.
 pub trait Step<I, O> {
     /// The output of one input (its stamp is set by the loop); `after_gap`: the input
     /// follows a gap, the step functions start again.
@@ -123,12 +124,19 @@ pub fn run_stage<I: Sample, O: Sample>(
             }
         })?;
         life.heartbeat.alive();
-        let Some(input) = got else {
-            // A whole turn without input: the marker may have been lost (UDP).
-            if silence.has_heard() && rx.ended_out_of_band() {
-                tx.publish_reliably(&O::end_of_run(now_ns(), now_ns()), END_OF_RUN_PATIENCE);
-                return Ok(StageEnd::EndOfRun);
+        // A whole turn without input: the marker may have been lost (UDP). The mark may have
+        // come right after the last samples, so the run ends only on an empty queue.
+        if got.is_none() && silence.has_heard() && rx.ended_out_of_band() {
+            match rx.try_receive()? {
+                Some(Msg::Whole(s)) => got = Some(s),
+                Some(Msg::Corrupt) => stats.corrupt += 1,
+                None => {
+                    tx.publish_reliably(&O::end_of_run(now_ns(), now_ns()), END_OF_RUN_PATIENCE);
+                    return Ok(StageEnd::EndOfRun);
+                }
             }
+        }
+        let Some(input) = got else {
             if silence.too_long(now_ns()) {
                 return Ok(StageEnd::UpstreamSilent(silence.reason(I::TOPIC.name())));
             }

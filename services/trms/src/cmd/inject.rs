@@ -154,6 +154,11 @@ fn rogue(kind: Rogue, count: u64, run: &Path) -> anyhow::Result<()> {
     let give_up = now_ns() + 30_000_000_000;
     while sent < count && now_ns() < give_up {
         if let Some(Msg::Whole(m)) = meas.receive_blocking(Duration::from_millis(100))? {
+            // The run has ended: a command "for" the marker would be a marker itself (or,
+            // stale, a seq near 2^64 the logger would wait for).
+            if m.stamp.is_end_of_run() {
+                break;
+            }
             let mut c = kind.command(m.stamp.seq);
             c.stamp.published_ns = now_ns();
             cmds.publish(&c);

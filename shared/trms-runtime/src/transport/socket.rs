@@ -371,8 +371,10 @@ impl<T: Sample> Publish<T> for SockPub {
     fn publish_reliably(&mut self, sample: &T, within: Duration) {
         // The mark first: a receiver starved past every copy below finds it once it has
         // drained its queue and heard nothing more for a while.
-        if let Err(e) = std::fs::write(&self.ended, b"") {
-            eprintln!("warning: cannot write {}: {e}", self.ended.display());
+        if sample.stamp().is_end_of_run() {
+            if let Err(e) = std::fs::write(&self.ended, b"") {
+                eprintln!("warning: cannot write {}: {e}", self.ended.display());
+            }
         }
         self.deliver_to_all(sample, within);
         // UDP drops a datagram a full receiver cannot take without telling the sender, so
