@@ -228,21 +228,42 @@ fn the_end_of_run_marker_waits_for_a_receiver_that_is_behind() {
     assert_eq!(tx.stats().failed, 3);
 }
 
+/// The plant's measurements to the observer over UDP, 4 KiB messages.
+struct UdpLink {
+    tx: Box<dyn Publish<MeasurementV1>>,
+    rx: Box<dyn Subscribe<MeasurementV1>>,
+    tx_ports: Ports,
+    _rx_ports: Ports,
+    _clean: Clean,
+}
+
+impl UdpLink {
+    fn open(tag: &str) -> Self {
+        let cfg = config(Transport::Udp, tag, 4096);
+        let clean = Clean(cfg.clone());
+        let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
+        let rx = rx_ports.subscriber(Wake::Polled, 16).unwrap();
+        let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
+        let tx = tx_ports.publisher().unwrap();
+        Self {
+            tx,
+            rx,
+            tx_ports,
+            _rx_ports: rx_ports,
+            _clean: clean,
+        }
+    }
+}
+
 #[test]
 fn over_udp_the_end_of_run_marker_goes_several_times() {
     // UDP drops a datagram a full receiver cannot take without a word to the sender, so a
     // retry cannot know; copies are what gets the marker through.
-    let cfg = config(Transport::Udp, "eor", 4096);
-    let _clean = Clean(cfg.clone());
-    let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-    let mut rx = rx_ports
-        .subscriber::<MeasurementV1>(Wake::Polled, 16)
-        .unwrap();
-    let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    let mut l = UdpLink::open("eor");
+    let (tx, rx) = (&mut l.tx, &mut l.rx);
     tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_secs(1));
     std::thread::sleep(Duration::from_millis(20));
-    assert!(markers_in(&mut *rx) > 1);
+    assert!(markers_in(&mut **rx) > 1);
     assert_eq!((tx.stats().sent, tx.stats().failed), (1, 0));
 }
 
@@ -286,14 +307,8 @@ fn a_message_after_a_cut_chunked_one_arrives_whole() {
 
 #[test]
 fn over_udp_a_receiver_that_lost_every_copy_of_the_marker_still_learns_of_the_end() {
-    let cfg = config(Transport::Udp, "oob", 4096);
-    let _clean = Clean(cfg.clone());
-    let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-    let mut rx = rx_ports
-        .subscriber::<MeasurementV1>(Wake::Polled, 16)
-        .unwrap();
-    let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    let mut l = UdpLink::open("oob");
+    let (tx, rx) = (&mut l.tx, &mut l.rx);
     assert!(!rx.ended_out_of_band());
     // A receiver that reads nothing while the marker goes: its queue is full throughout
     // (16 MB against a receive buffer of at most a few MB), so every copy is dropped.
@@ -302,14 +317,14 @@ fn over_udp_a_receiver_that_lost_every_copy_of_the_marker_still_learns_of_the_en
     }
     tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_millis(50));
     assert_eq!(
-        markers_in(&mut *rx),
+        markers_in(&mut **rx),
         0,
         "a copy got through: the queue was not full"
     );
     assert!(rx.ended_out_of_band(), "no mark outside the datagrams");
     // The next publisher of the topic (a new run, a restarted plant) removes the old mark.
-    drop(tx);
-    let _next = tx_ports.publisher::<MeasurementV1>().unwrap();
+    l.tx = l.tx_ports.publisher::<MeasurementV1>().unwrap();
+    let rx = &mut l.rx;
     assert!(
         !rx.ended_out_of_band(),
         "an old mark would end the next run"
