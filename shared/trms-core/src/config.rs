@@ -29,7 +29,7 @@ impl Default for LoopConfig {
     fn default() -> Self {
         Self {
             rate_hz: 1000.0,
-            plant_substeps: 2,
+            plant_substeps: 1,
         }
     }
 }

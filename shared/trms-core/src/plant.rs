@@ -294,6 +294,37 @@ mod tests {
         );
     }
 
+    /// The default of one RK4 step per 1 ms control period: over 20 s of full-authority duty
+    /// swings (bang-bang on both rotors, the pitch swinging over more than 0.9 rad) its angles stay
+    /// within 1e-5 of an encoder count (2 pi / 4096; measured 2.9e-9 rad, 2e-6 counts) of a 1/32 ms reference, so a
+    /// finer truth would change no measurement.
+    #[test]
+    fn one_step_per_millisecond_is_far_below_an_encoder_count() {
+        let model = Model::default();
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.5),
+            ..Default::default()
+        };
+        let duty = |k: usize| {
+            let s = |period: usize| if (k / period) % 2 == 0 { 1.0 } else { -1.0 };
+            Axes::new(0.9 * s(1700), s(3100))
+        };
+        let mut coarse = Plant::new(model, &x0, Faults::default(), 1e-3);
+        let mut fine = Plant::new(model, &x0, Faults::default(), 1e-3 / 32.0);
+        let mut worst = 0.0f64;
+        let (mut lo, mut hi) = (0.0f64, 0.0f64);
+        for k in 0..20_000 {
+            coarse.advance(duty(k), 1e-3);
+            fine.advance(duty(k), 1e-3);
+            let (c, f) = (coarse.state().angle, fine.state().angle);
+            worst = worst.max((c.h - f.h).abs()).max((c.v - f.v).abs());
+            (lo, hi) = (lo.min(f.v), hi.max(f.v));
+        }
+        let count = 2.0 * std::f64::consts::PI / 4096.0;
+        assert!(hi - lo > 0.9, "the manoeuvre is hard: pitch {lo}..{hi}");
+        assert!(worst < 1e-5 * count, "worst angle error {worst:e} rad");
+    }
+
     #[test]
     fn zero_input_settles_at_rest_pitch() {
         let model = Model::default();
