@@ -64,16 +64,36 @@ impl<T: Sample> BySeq<T> {
         self.v.len()
     }
 
-    pub fn get(&self, seq: u64) -> Option<&T> {
-        debug_assert!(self.sorted);
-        self.v
-            .binary_search_by_key(&seq, |x| x.stamp().seq)
-            .ok()
-            .map(|i| &self.v[i])
-    }
-
     pub fn iter(&self) -> impl Iterator<Item = (u64, &T)> {
         self.v.iter().map(|x| (x.stamp().seq, x))
+    }
+
+    /// A reader for lookups in ascending order (see [`Cursor`]).
+    pub fn cursor(&self) -> Cursor<'_, T> {
+        debug_assert!(self.sorted);
+        Cursor { v: &self.v, i: 0 }
+    }
+}
+
+/// Looks samples up by seq, each lookup starting where the last one ended: a pass over the run
+/// in order steps once per sample instead of a binary search per tick (two per tick, each a
+/// chain of cache misses through the whole log, were a sixth of a replay's time). A seq
+/// behind the last one is searched for from the start.
+pub struct Cursor<'a, T> {
+    v: &'a [T],
+    /// The first sample whose seq is not below the last one looked up.
+    i: usize,
+}
+
+impl<'a, T: Sample> Cursor<'a, T> {
+    pub fn get(&mut self, seq: u64) -> Option<&'a T> {
+        if self.i > 0 && self.v[self.i - 1].stamp().seq >= seq {
+            self.i = self.v.partition_point(|x| x.stamp().seq < seq);
+        }
+        while self.v.get(self.i).is_some_and(|x| x.stamp().seq < seq) {
+            self.i += 1;
+        }
+        self.v.get(self.i).filter(|x| x.stamp().seq == seq)
     }
 }
 
@@ -247,10 +267,11 @@ pub fn replay(
     let mut prev_cmd: Option<trms_core::control::Command> = None;
     let mut prev_seq: Option<u64> = None;
     let mut prev_est: Option<u64> = None;
+    let (mut meas, mut cmds) = (log.meas.cursor(), log.cmd.cursor());
     for (k, rec_e) in log.est.iter() {
         // The observer's last step was on the previous estimate the log holds.
         let last_est = prev_est.replace(k);
-        let Some(m) = log.meas.get(k) else {
+        let Some(m) = meas.get(k) else {
             // The observer stepped on a measurement the log does not hold.
             out.unreplayable += 1;
             obs_known = false;
@@ -294,7 +315,7 @@ pub fn replay(
                 );
             }
         }
-        let Some(rec_c) = log.cmd.get(k) else {
+        let Some(rec_c) = cmds.get(k) else {
             continue; // The controller did not step on this estimate (dead, stopped, or lost).
         };
         if rec_c.restarted() {
@@ -378,8 +399,32 @@ mod tests {
             got,
             [(1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0), (5, 50.0)].to_vec()
         );
-        assert_eq!(b.get(5).map(|m| m.angle[0]), Some(50.0));
-        assert!(b.get(6).is_none());
+        assert_eq!(b.cursor().get(5).map(|m| m.angle[0]), Some(50.0));
+        assert!(b.cursor().get(6).is_none());
         assert_eq!(b.len(), 5);
+    }
+
+    /// The cursor finds what a search would, in order, across gaps, and backwards.
+    #[test]
+    fn a_cursor_finds_each_seq_in_order_across_gaps_and_backwards() {
+        let mut b = BySeq::default();
+        for seq in [2, 3, 4, 9, 10, 20] {
+            b.push(meas(seq, seq as f64));
+        }
+        b.finish();
+        let mut c = b.cursor();
+        let found = |c: &mut Cursor<'_, MeasurementV1>, k| c.get(k).map(|m| m.angle[0]);
+        let forward: Vec<Option<f64>> = (0..=22).map(|k| found(&mut c, k)).collect();
+        let want: Vec<Option<f64>> = (0..=22)
+            .map(|k| [2, 3, 4, 9, 10, 20].contains(&k).then_some(k as f64))
+            .collect();
+        assert_eq!(forward, want);
+        // Skipping ahead, then back to an earlier seq, then the same one twice.
+        assert_eq!(found(&mut c, 3), Some(3.0));
+        assert_eq!(found(&mut c, 20), Some(20.0));
+        assert_eq!(found(&mut c, 9), Some(9.0));
+        assert_eq!(found(&mut c, 9), Some(9.0));
+        assert_eq!(found(&mut c, 8), None);
+        assert_eq!(found(&mut c, 10), Some(10.0));
     }
 }
