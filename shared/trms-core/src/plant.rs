@@ -306,7 +306,13 @@ mod tests {
             ..Default::default()
         };
         let duty = |k: usize| {
-            let s = |period: usize| if (k / period) % 2 == 0 { 1.0 } else { -1.0 };
+            let s = |period: usize| {
+                if (k / period).is_multiple_of(2) {
+                    1.0
+                } else {
+                    -1.0
+                }
+            };
             Axes::new(0.9 * s(1700), s(3100))
         };
         let mut coarse = Plant::new(model, &x0, Faults::default(), 1e-3);
