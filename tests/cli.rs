@@ -1,6 +1,6 @@
 //! The `trms` command-line tool, end to end: outputs, file formats, and errors for bad input.
 
-use trms_system_tests::{trms, Scratch};
+use trms_system_tests::{bin, trms, Scratch};
 
 fn stdout(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
@@ -247,6 +247,31 @@ fn bad_input_is_one_clear_line() {
     assert_clean_failure(
         &trms(&["sim", "--scenario", "square", "--duration", "-1"]),
         "duration",
+    );
+}
+
+/// A reader that goes away before the output comes (`trms tables | head -0`) ends the
+/// command as it ends any Unix filter, by SIGPIPE, not with a panic on stderr.
+#[test]
+fn a_pipe_closed_early_is_no_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(bin("trms"))
+        .arg("tables")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The tables take a while to compute: the pipe is closed before their first line.
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "stderr: {err}");
+    assert_eq!(
+        o.status.signal(),
+        Some(13),
+        "ended by SIGPIPE: {:?}",
+        o.status
     );
 }
 

@@ -93,9 +93,37 @@ fn print_config(a: &ConfigArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The commands that write their results to stdout and open no socket.
+fn prints_only(c: &Command) -> bool {
+    matches!(
+        c,
+        Command::Sim(_)
+            | Command::Log(_)
+            | Command::Replay(_)
+            | Command::Tables(_)
+            | Command::Tune(_)
+            | Command::Robust(_)
+            | Command::Config(_)
+    )
+}
+
+/// A reader that closes the pipe early (`trms tables | head`) ends the command as it ends any
+/// Unix filter, by SIGPIPE, instead of a panic in `println!` (Rust ignores SIGPIPE, so a
+/// write returns an error that `println!` turns into one). Only for commands that open no
+/// socket: there a peer that went away must stay an error the code handles, not a kill.
+fn quiet_on_closed_pipe() {
+    use nix::sys::signal::{signal, SigHandler, Signal};
+    // SAFETY: at the start of main, before any thread exists; the default action installs no
+    // handler code.
+    let _ = unsafe { signal(Signal::SIGPIPE, SigHandler::SigDfl) };
+}
+
 fn main() -> ExitCode {
     // A usage error is one line and exit status 2, like every other error of this tool.
     let cli: Cli = trms_runtime::service::parse_args();
+    if prints_only(&cli.command) {
+        quiet_on_closed_pipe();
+    }
     let result = match cli.command {
         Command::Sim(a) => cmd::sim::run(a),
         Command::Run(a) => cmd::run::run(a),
