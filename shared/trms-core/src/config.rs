@@ -344,6 +344,9 @@ impl Config {
         if p.qp_iterations == 0 {
             return Err(invalid("plan.qp_iterations", "must be at least 1"));
         }
+        if p.gauss_newton_steps == 0 {
+            return Err(invalid("plan.gauss_newton_steps", "must be at least 1"));
+        }
         Ok(())
     }
 }

@@ -50,6 +50,10 @@ pub struct PlanConfig {
     pub duty_floor: f64,
     /// Projected Newton iterations of each QP.
     pub qp_iterations: u32,
+    /// Gauss-Newton steps of the optimisation per block, each from the knots the last one
+    /// found: one is a real-time iteration; more follow a new reference segment's plan
+    /// closer to its optimum within the first blocks, at that many times the worker's work.
+    pub gauss_newton_steps: u32,
     /// Put the SMDO's disturbance estimate into the plan's model (a constant acceleration
     /// over the horizon): the plan then re-plans around what the model misses, e.g. a lost
     /// share of thrust, instead of leaving all of it to the feedback (offset-free MPC).
@@ -72,6 +76,7 @@ impl Default for PlanConfig {
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             qp_iterations: 8,
+            gauss_newton_steps: 1,
             use_disturbance_estimate: true,
             resync_threshold_rad: 0.04,
             resync_holdoff_s: 1.0,
@@ -82,7 +87,7 @@ impl Default for PlanConfig {
 impl PlanConfig {
     /// Units of work of one iteration: one per tick, so a block needs at least this many.
     pub fn units(&self) -> usize {
-        SETUP_UNITS + self.qp_iterations as usize
+        self.gauss_newton_steps as usize * (SETUP_UNITS + self.qp_iterations as usize)
     }
 }
 
@@ -159,6 +164,7 @@ impl Planner {
                 duty_min: limits.duty_min,
                 duty_max: limits.duty_max,
                 qp_iterations: cfg.qp_iterations as usize,
+                gauss_newton_steps: cfg.gauss_newton_steps as usize,
             },
             model,
             dt,
@@ -522,6 +528,60 @@ mod tests {
             );
             worker.after_output();
         }
+    }
+
+    /// Two Gauss-Newton steps a block: the worker still plans bit for bit as the loop thread
+    /// does, and the plan's own error index over a square (the sum of |angle - reference| at
+    /// the block boundaries, what the optimisation minimises) is lower than with one step.
+    #[test]
+    fn a_second_gauss_newton_step_plans_closer_the_same_on_the_worker() {
+        let shape = Shape::Square {
+            freq_hz: 0.1,
+            amp_rad: Axes::new(0.5, 0.2),
+        };
+        let dt = 1e-3;
+        let seg = |k: u64| shape.segment(k as f64 * dt);
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.4),
+            ..Default::default()
+        };
+        let with_steps = |steps: u32| {
+            let cfg = PlanConfig {
+                gauss_newton_steps: steps,
+                ..PlanConfig::default()
+            };
+            assert!(
+                cfg.units() <= 100,
+                "{} units in a 100-tick block",
+                cfg.units()
+            );
+            Planner::new(Model::default(), ActuatorLimits::default(), &cfg, dt)
+        };
+        let (mut one, mut inline, mut worker) = (with_steps(1), with_steps(2), with_steps(2));
+        worker.solve_on_worker().unwrap();
+        let (mut err_one, mut err_two) = (0.0, 0.0);
+        for p in [&mut one, &mut inline, &mut worker] {
+            p.reset(0, &x0, Axes::splat(0.0), seg(0));
+        }
+        let d = Axes::splat(0.0);
+        for k in 0..20_000 {
+            let (a, b, c) = (
+                one.sample(k, seg, d),
+                inline.sample(k, seg, d),
+                worker.sample(k, seg, d),
+            );
+            worker.after_output();
+            assert_eq!(b, c, "tick {k}");
+            if k % 100 == 0 {
+                let r = seg(k).1.at(k as f64 * dt);
+                let e = |s: &PlanSample| 4.0 * (s.angle.h - r.h).abs() + (s.angle.v - r.v).abs();
+                (err_one, err_two) = (err_one + e(&a), err_two + e(&b));
+            }
+        }
+        assert!(
+            err_two < 0.97 * err_one,
+            "weighted error index: one step {err_one:.2}, two steps {err_two:.2}"
+        );
     }
 
     /// The same plan however the ticks arrive: a gap is stepped through.

@@ -263,6 +263,7 @@ mod tests {
             duty_min: Axes::splat(f64::NAN),
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 4,
+            gauss_newton_steps: 1,
         };
         let worker = Worker::spawn(Solve::new(0.1), Model::default(), weights).unwrap();
         let mut runner = SolveRunner::Worker(worker);

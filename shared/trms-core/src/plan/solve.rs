@@ -5,14 +5,16 @@
 //! choose the duty knots `z` (both axes, [`KNOTS`] per axis, linear between them) to minimise
 //! `sum_b q |angle_b - r_b| + rho sum_i |z_i - z_{i-1}| / spacing_i` subject to the duty limits,
 //! with `angle_b` the angles the model predicts at the block boundaries. It is the sampled error
-//! index of the paper plus a total-variation price on the duty. One Gauss-Newton step per
-//! block: predict along the current knots, linearise (the model's Jacobians, discretised by a
-//! third-order Taylor series), condense the sensitivities of the angles to the knots, and solve
-//! the box-constrained QP in the knot increments; the absolute values are weighted
-//! quadratics, reweighted each step (iteratively reweighted least squares).
+//! index of the paper plus a total-variation price on the duty. `plan.gauss_newton_steps`
+//! Gauss-Newton steps per block, each: predict along the current knots, linearise (the
+//! model's Jacobians, discretised by a third-order Taylor series), condense the sensitivities
+//! of the angles to the knots, and solve the box-constrained QP in the knot increments; the
+//! absolute values are weighted quadratics, reweighted each step (iteratively reweighted least
+//! squares). The next step starts from the knots the last one found.
 //!
-//! The units, in order (one per tick): predict the next boundary; each horizon block; each
-//! pair of rows of the Hessian; the gradient and bounds; each projected Newton iteration.
+//! The units of a step, in order (one per tick): predict the next boundary; each pair of
+//! horizon blocks; each pair of rows of the Hessian; the gradient and bounds; each projected
+//! Newton iteration.
 
 // Small dense linear algebra reads best with explicit indices.
 #![allow(clippy::needless_range_loop)]
@@ -36,9 +38,14 @@ const SUBSTEPS: usize = 2;
 /// Rows of the Hessian formed per unit.
 const HESSIAN_ROWS_PER_UNIT: usize = 2;
 const HESSIAN_UNITS: usize = NV.div_ceil(HESSIAN_ROWS_PER_UNIT);
+/// Horizon blocks simulated and linearised per unit: two, so that two Gauss-Newton steps fit
+/// in a block of 100 ticks.
+const HORIZON_BLOCKS_PER_UNIT: usize = 2;
+const HORIZON_UNITS: usize = BLOCKS.div_ceil(HORIZON_BLOCKS_PER_UNIT);
 
-/// Units of one iteration before the QP: predict, the horizon, the Hessian, the gradient.
-pub const SETUP_UNITS: usize = 1 + BLOCKS + HESSIAN_UNITS + 1;
+/// Units of one Gauss-Newton step before the QP: predict, the horizon, the Hessian, the
+/// gradient.
+pub const SETUP_UNITS: usize = 1 + HORIZON_UNITS + HESSIAN_UNITS + 1;
 
 /// The problem's weights (from the configuration).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,6 +61,8 @@ pub struct Weights {
     pub duty_min: Axes<f64>,
     pub duty_max: Axes<f64>,
     pub qp_iterations: usize,
+    /// Gauss-Newton steps of each iteration (each from the last one's knots).
+    pub gauss_newton_steps: usize,
 }
 
 /// Duty at a horizon boundary as a weighted sum of the fixed first duty and the knots:
@@ -223,6 +232,8 @@ pub struct Solve {
     res: [f64; 2 * BLOCKS],
     w: [f64; 2 * BLOCKS],
     qp: BoxQp<NV>,
+    /// Gauss-Newton steps finished in this iteration.
+    steps_done: usize,
 }
 
 impl Solve {
@@ -245,6 +256,7 @@ impl Solve {
             res: [0.0; 2 * BLOCKS],
             w: [0.0; 2 * BLOCKS],
             qp: BoxQp::default(),
+            steps_done: 0,
         }
     }
 
@@ -267,6 +279,7 @@ impl Solve {
         self.segment = segment;
         self.load = load;
         self.stage = Stage::Predict;
+        self.steps_done = 0;
     }
 
     pub fn is_ready(&self) -> bool {
@@ -293,10 +306,13 @@ impl Solve {
                 self.s = [[0.0; NV]; 6];
                 Stage::Horizon(0)
             }
-            Stage::Horizon(b) => {
-                self.horizon_block(model, wts, b);
-                if b + 1 < BLOCKS {
-                    Stage::Horizon(b + 1)
+            Stage::Horizon(u) => {
+                let first = u * HORIZON_BLOCKS_PER_UNIT;
+                for b in first..(first + HORIZON_BLOCKS_PER_UNIT).min(BLOCKS) {
+                    self.horizon_block(model, wts, b);
+                }
+                if u + 1 < HORIZON_UNITS {
+                    Stage::Horizon(u + 1)
                 } else {
                     Stage::Hessian(0)
                 }
@@ -318,6 +334,11 @@ impl Solve {
                 self.qp.iterate();
                 if i + 1 < wts.qp_iterations && !self.qp.done {
                     Stage::Qp(i + 1)
+                } else if self.steps_done + 1 < wts.gauss_newton_steps {
+                    // The next step linearises along this one's knots.
+                    self.steps_done += 1;
+                    self.z = self.result();
+                    Stage::Predict
                 } else {
                     Stage::Ready
                 }
@@ -536,6 +557,7 @@ mod tests {
             duty_min: Axes::new(-0.65, -1.0),
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 0,
+            gauss_newton_steps: 1,
         };
         let z: [Axes<f64>; NK] = std::array::from_fn(|i| Axes::new(0.1 - 0.02 * i as f64, 0.7));
         let seg = Segment::Hold {
@@ -578,6 +600,7 @@ mod tests {
             duty_min: Axes::new(-0.65, -1.0),
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 0,
+            gauss_newton_steps: 1,
         };
         let x0 = [0.0, -0.3, 0.0, 0.0, 0.1, 0.6];
         let u = Axes::new(0.1, 0.6);
