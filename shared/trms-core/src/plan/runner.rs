@@ -6,9 +6,9 @@
 //! adopts it (the configuration guarantees a block has a tick for each unit, and the worker
 //! is waited for if it is late), and an iteration abandoned for a new one is never adopted by
 //! either. So the choice is one of cost, not of control: inline, each tick carries one unit
-//! (up to several microseconds for a horizon block; about half the controller's mean cost);
-//! on the worker, a tick carries none and the iteration takes about 0.1 ms of another core's
-//! time per block. Batch runs that already fill every core with simulations (`trms tables`,
+//! (up to several microseconds for a pair of horizon blocks; about half the controller's mean
+//! cost); on the worker, a tick carries none and the iteration takes about 0.1 ms of another
+//! core's time per block and Gauss-Newton step. Batch runs that already fill every core with simulations (`trms tables`,
 //! `robust`, `tune`) keep it inline; the controller service and replay use the worker.
 //!
 //! The loop never locks and never allocates here. Handing an iteration over is two atomic
