@@ -347,6 +347,15 @@ impl Config {
         if p.gauss_newton_steps == 0 {
             return Err(invalid("plan.gauss_newton_steps", "must be at least 1"));
         }
+        if p.new_plan_steps == 0 {
+            return Err(invalid("plan.new_plan_steps", "must be at least 1"));
+        }
+        if !(p.new_plan_s.is_finite() && p.new_plan_s >= 0.0) {
+            return Err(invalid(
+                "plan.new_plan_s",
+                "must be a non-negative number (0: never)",
+            ));
+        }
         Ok(())
     }
 }

@@ -51,9 +51,15 @@ pub struct PlanConfig {
     /// Projected Newton iterations of each QP.
     pub qp_iterations: u32,
     /// Gauss-Newton steps of the optimisation per block, each from the knots the last one
-    /// found: one is a real-time iteration; more follow a new reference segment's plan
-    /// closer to its optimum within the first blocks, at that many times the worker's work.
+    /// found, once a plan has settled: one is a real-time iteration.
     pub gauss_newton_steps: u32,
+    /// Gauss-Newton steps per block during a new plan's first `new_plan_s` (the start, a new
+    /// reference segment, a new start from the rig's state): its first plans are far from
+    /// their optimum, and a second step there takes the overshoot out of a square's steps, at
+    /// that many times the worker's work for those blocks only.
+    pub new_plan_steps: u32,
+    /// How long a plan counts as new, s.
+    pub new_plan_s: f64,
     /// Put the SMDO's disturbance estimate into the plan's model (a constant acceleration
     /// over the horizon): the plan then re-plans around what the model misses, e.g. a lost
     /// share of thrust, instead of leaving all of it to the feedback (offset-free MPC).
@@ -77,6 +83,8 @@ impl Default for PlanConfig {
             duty_floor: 0.05,
             qp_iterations: 8,
             gauss_newton_steps: 1,
+            new_plan_steps: 2,
+            new_plan_s: 1.0,
             use_disturbance_estimate: true,
             resync_threshold_rad: 0.04,
             resync_holdoff_s: 1.0,
@@ -87,7 +95,8 @@ impl Default for PlanConfig {
 impl PlanConfig {
     /// Units of work of one iteration: one per tick, so a block needs at least this many.
     pub fn units(&self) -> usize {
-        self.gauss_newton_steps as usize * (SETUP_UNITS + self.qp_iterations as usize)
+        self.gauss_newton_steps.max(self.new_plan_steps) as usize
+            * (SETUP_UNITS + self.qp_iterations as usize)
     }
 }
 
@@ -139,6 +148,9 @@ pub struct Planner {
     resync_holdoff_ticks: u64,
     /// Tick of the last (re)start from the rig's state.
     last_start_k: u64,
+    /// Where the plan was last new (see [`PlanConfig::new_plan_s`]), and for how long.
+    new_plan_k: u64,
+    new_plan_ticks: u64,
     /// The plan's angles at the last tick sampled.
     last_angle: Axes<f64>,
     solve: SolveRunner,
@@ -165,6 +177,7 @@ impl Planner {
                 duty_max: limits.duty_max,
                 qp_iterations: cfg.qp_iterations as usize,
                 gauss_newton_steps: cfg.gauss_newton_steps as usize,
+                new_plan_steps: cfg.new_plan_steps as usize,
             },
             model,
             dt,
@@ -184,6 +197,8 @@ impl Planner {
             resync_threshold_rad: cfg.resync_threshold_rad,
             resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
             last_start_k: 0,
+            new_plan_k: 0,
+            new_plan_ticks: (cfg.new_plan_s / dt).round() as u64,
             last_angle: Axes::splat(0.0),
             solve: SolveRunner::inline(block_ticks as f64 * dt),
             started: false,
@@ -333,6 +348,7 @@ impl Planner {
     /// A new segment (or the start): the block clock restarts at `k`, this first block ramps
     /// from the duty now to the new level's hover duty, and the knots start there too.
     fn new_block(&mut self, k: u64) {
+        self.new_plan_k = k;
         self.u_cur = self.u_next;
         self.block_k = k;
         let t_end = (k + self.block_ticks) as f64 * self.dt;
@@ -351,7 +367,9 @@ impl Planner {
             (t0, self.segment),
             self.load,
         );
-        self.solve.begin(|s| s.begin(x, ramp, z, segment, load));
+        let new_plan = k - self.new_plan_k < self.new_plan_ticks;
+        self.solve
+            .begin(|s| s.begin(x, ramp, z, segment, (load, new_plan)));
     }
 
     /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
@@ -548,6 +566,7 @@ mod tests {
         let with_steps = |steps: u32| {
             let cfg = PlanConfig {
                 gauss_newton_steps: steps,
+                new_plan_steps: steps,
                 ..PlanConfig::default()
             };
             assert!(
@@ -582,6 +601,47 @@ mod tests {
             err_two < 0.97 * err_one,
             "weighted error index: one step {err_one:.2}, two steps {err_two:.2}"
         );
+    }
+
+    /// `new_plan_s`: a plan takes `new_plan_steps` only while it is new. With 0 s it is the
+    /// one-step plan bit for bit; with 1 s it differs once the first iteration is adopted.
+    #[test]
+    fn new_plan_steps_apply_to_a_new_plan_only() {
+        let shape = Shape::Constant {
+            value_rad: Axes::new(0.5, 0.2),
+        };
+        let seg = |k: u64| shape.segment(k as f64 * 1e-3);
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.4),
+            ..Default::default()
+        };
+        let planner = |steps: u32, new_s: f64| {
+            let cfg = PlanConfig {
+                new_plan_steps: steps,
+                new_plan_s: new_s,
+                ..PlanConfig::default()
+            };
+            let mut p = Planner::new(Model::default(), ActuatorLimits::default(), &cfg, 1e-3);
+            p.reset(0, &x0, Axes::splat(0.0), seg(0));
+            p
+        };
+        let d = Axes::splat(0.0);
+        let (mut one, mut never, mut new) = (planner(1, 1.0), planner(2, 0.0), planner(2, 1.0));
+        let mut first_difference = None;
+        for k in 0..3000 {
+            let (a, b, c) = (
+                one.sample(k, seg, d),
+                never.sample(k, seg, d),
+                new.sample(k, seg, d),
+            );
+            assert_eq!(a, b, "tick {k}");
+            if a != c && first_difference.is_none() {
+                first_difference = Some(k);
+            }
+        }
+        // The first block is the ramp to the hover duty, the same for all; the first
+        // iteration's knots shape the duty from the tick after its end.
+        assert_eq!(first_difference, Some(101));
     }
 
     /// The same plan however the ticks arrive: a gap is stepped through.

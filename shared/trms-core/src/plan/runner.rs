@@ -264,6 +264,7 @@ mod tests {
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 4,
             gauss_newton_steps: 1,
+            new_plan_steps: 1,
         };
         let worker = Worker::spawn(Solve::new(0.1), Model::default(), weights).unwrap();
         let mut runner = SolveRunner::Worker(worker);
@@ -276,7 +277,7 @@ mod tests {
                 (Axes::new(0.1, 0.6), Axes::new(0.1, 0.6)),
                 [Axes::new(0.1, 0.6); NK],
                 (0.0, seg),
-                Axes::splat(0.0),
+                (Axes::splat(0.0), false),
             )
         });
         let finished = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.finish()));

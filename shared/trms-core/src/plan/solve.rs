@@ -61,8 +61,10 @@ pub struct Weights {
     pub duty_min: Axes<f64>,
     pub duty_max: Axes<f64>,
     pub qp_iterations: usize,
-    /// Gauss-Newton steps of each iteration (each from the last one's knots).
+    /// Gauss-Newton steps of each iteration (each from the last one's knots), once a plan
+    /// has settled and in its first blocks (see `PlanConfig::new_plan_s`).
     pub gauss_newton_steps: usize,
+    pub new_plan_steps: usize,
 }
 
 /// Duty at a horizon boundary as a weighted sum of the fixed first duty and the knots:
@@ -234,6 +236,8 @@ pub struct Solve {
     qp: BoxQp<NV>,
     /// Gauss-Newton steps finished in this iteration.
     steps_done: usize,
+    /// The iteration is one of a new plan's first: it takes `new_plan_steps` steps.
+    new_plan: bool,
 }
 
 impl Solve {
@@ -257,19 +261,21 @@ impl Solve {
             w: [0.0; 2 * BLOCKS],
             qp: BoxQp::default(),
             steps_done: 0,
+            new_plan: false,
         }
     }
 
     /// Starts an iteration for the horizon that begins after the block now running: plan
     /// state `x_now` with the ramp `u_cur -> u0` over this block, knots `z` after it, the
-    /// horizon starting at time `t0` within `segment`, under the constant torque `load`.
+    /// horizon starting at time `t0` within `segment`, under the constant torque `load`;
+    /// `new_plan`: one of a new plan's first iterations.
     pub fn begin(
         &mut self,
         x_now: [f64; 6],
         (u_cur, u0): (Axes<f64>, Axes<f64>),
         z: [Axes<f64>; NK],
         (t0, segment): (f64, Segment),
-        load: Axes<f64>,
+        (load, new_plan): (Axes<f64>, bool),
     ) {
         self.x_now = x_now;
         self.u_cur = u_cur;
@@ -280,6 +286,7 @@ impl Solve {
         self.load = load;
         self.stage = Stage::Predict;
         self.steps_done = 0;
+        self.new_plan = new_plan;
     }
 
     pub fn is_ready(&self) -> bool {
@@ -334,7 +341,13 @@ impl Solve {
                 self.qp.iterate();
                 if i + 1 < wts.qp_iterations && !self.qp.done {
                     Stage::Qp(i + 1)
-                } else if self.steps_done + 1 < wts.gauss_newton_steps {
+                } else if self.steps_done + 1
+                    < if self.new_plan {
+                        wts.new_plan_steps
+                    } else {
+                        wts.gauss_newton_steps
+                    }
+                {
                     // The next step linearises along this one's knots.
                     self.steps_done += 1;
                     self.z = self.result();
@@ -558,6 +571,7 @@ mod tests {
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 0,
             gauss_newton_steps: 1,
+            new_plan_steps: 1,
         };
         let z: [Axes<f64>; NK] = std::array::from_fn(|i| Axes::new(0.1 - 0.02 * i as f64, 0.7));
         let seg = Segment::Hold {
@@ -570,7 +584,7 @@ mod tests {
             (Axes::new(0.1, 0.6), Axes::new(0.1, 0.65)),
             z,
             (0.0, seg),
-            Axes::splat(0.0),
+            (Axes::splat(0.0), false),
         );
         while sv.stage != Stage::Gradient {
             sv.unit(&model, &wts);
@@ -601,6 +615,7 @@ mod tests {
             duty_max: Axes::new(0.7, 1.0),
             qp_iterations: 0,
             gauss_newton_steps: 1,
+            new_plan_steps: 1,
         };
         let x0 = [0.0, -0.3, 0.0, 0.0, 0.1, 0.6];
         let u = Axes::new(0.1, 0.6);
@@ -609,7 +624,7 @@ mod tests {
             level_rad: Axes::splat(0.0),
         };
         let mut sv = Solve::new(0.1);
-        sv.begin(x0, (u, u), z, (0.0, seg), Axes::splat(0.0));
+        sv.begin(x0, (u, u), z, (0.0, seg), (Axes::splat(0.0), false));
         sv.unit(&model, &wts); // predict
         let x_start = sv.x;
         for b in 0..BLOCKS {
