@@ -199,11 +199,12 @@ fn a_logger_on_a_full_disk_never_affects_the_loop() {
     assert_eq!(s.cycles, 5001);
     assert_eq!(f.invalid_commands_applied, 0);
     // The plant never waits for the logger: a loop held up by the disk would miss most of the
-    // ~4,000 ticks after the disk filled; this VM's own stalls cost some (measured 0-10 in
-    // quiet minutes, 238 once on a clean-clone CI run), so the bound is 10 % of the ticks.
+    // ~4,000 ticks after the disk filled; this VM's own stalls cost some (measured 0-14 in
+    // quiet minutes, 238 and 514 once each on clean-clone CI runs: a stall of half a second),
+    // so the bound is a quarter of the ticks, a third of what a waiting loop would miss.
     let missing = s.plant.missing_commands;
     assert!(
-        missing < 500,
+        missing < 1250,
         "{missing} commands missing: the loop noticed the disk"
     );
     let l = &s.logger;
