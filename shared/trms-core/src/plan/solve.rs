@@ -5,8 +5,9 @@
 //! choose the duty knots `z` (both axes, [`KNOTS`] per axis, linear between them) to minimise
 //! `sum_b q |angle_b - r_b| + rho sum_i |z_i - z_{i-1}| / spacing_i` subject to the duty limits,
 //! with `angle_b` the angles the model predicts at the block boundaries. It is the sampled error
-//! index of the paper plus a total-variation price on the duty. `plan.gauss_newton_steps`
-//! Gauss-Newton steps per block, each: predict along the current knots, linearise (the
+//! index of the paper plus a total-variation price on the duty. Per block,
+//! `plan.new_plan_steps` Gauss-Newton steps while a plan is new, `plan.gauss_newton_steps`
+//! once it has settled, each: predict along the current knots, linearise (the
 //! model's Jacobians, discretised by a third-order Taylor series), condense the sensitivities
 //! of the angles to the knots, and solve the box-constrained QP in the knot increments; the
 //! absolute values are weighted quadratics, reweighted each step (iteratively reweighted least
