@@ -31,6 +31,9 @@ fn a_run_with_faults_replays_bit_for_bit_and_a_what_if_differs() {
     assert_eq!(r["identical"], true, "{r}");
     assert_eq!(r["first_divergence"], serde_json::Value::Null, "{r}");
     assert_eq!(r["what_if"], false);
+    // Restarts of the controller and the observer leave each topic in seq order: the log
+    // replays as it is read.
+    assert_eq!(r["streamed"], true, "{r}");
     assert_eq!(r["ticks"], 9001, "{r}");
     // Every command the controller computed, minus those of the ticks it was dead.
     let compared = r["compared"].as_u64().unwrap();

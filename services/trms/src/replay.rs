@@ -8,8 +8,13 @@
 //! command is bit for bit a recorded one, and the first one that is not names a tick where
 //! the code or its inputs differ. With another configuration or law it is a what-if: the new
 //! commands beside the recorded ones.
+//!
+//! A log is replayed as it is read ([`stream`]): memory stays at the few frames between the
+//! topics' positions in the file, whatever the run's length. Only a log whose seqs fall
+//! somewhere (a restart's overlap) is read into memory and sorted first ([`load`]).
 
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::path::Path;
 use trms_contract::binlog::{self, Frame, LogError, ReadReport};
 use trms_contract::run::segment_file;
@@ -97,6 +102,15 @@ impl<'a, T: Sample> Cursor<'a, T> {
     }
 }
 
+/// What the log held besides the loop's samples, whichever way it was read.
+#[derive(Debug, Default, Clone)]
+pub struct LogCounts {
+    pub segments: u32,
+    pub read: ReadReport,
+    /// Commands on the command topic that the controller did not compute (set aside).
+    pub foreign_commands: u64,
+}
+
 /// Every sample of a run's log, by seq (all segments).
 #[derive(Default)]
 pub struct Log {
@@ -104,60 +118,198 @@ pub struct Log {
     pub est: BySeq<EstimateV2>,
     /// The controller's command of each tick (other publishers' commands are set aside).
     pub cmd: BySeq<CommandV2>,
-    pub foreign_commands: u64,
-    pub segments: u32,
-    pub read: ReadReport,
+    pub counts: LogCounts,
 }
 
-/// Reads `samples.bin`, `samples.1.bin`, ... of a run directory. No segment at all, or a
-/// file that is not a sample log, is an error; damaged frames are skipped and counted.
-pub fn load(dir: &Path) -> anyhow::Result<Log> {
+/// A frame as the replay files it.
+enum Record {
+    Measurement(MeasurementV1),
+    Estimate(EstimateV2),
+    Command(CommandV2),
+    /// A command the controller did not compute (a rogue publisher).
+    Foreign,
+}
+
+/// `None` for the end-of-run markers.
+fn record(f: Frame) -> Option<Record> {
+    match f {
+        Frame::Measurement(m) if !m.stamp.is_end_of_run() => Some(Record::Measurement(m)),
+        Frame::Estimate(e) if !e.stamp.is_end_of_run() => Some(Record::Estimate(e)),
+        Frame::Command(c) if !c.stamp.is_end_of_run() => Some(if c.from_controller() {
+            Record::Command(c)
+        } else {
+            Record::Foreign
+        }),
+        _ => None,
+    }
+}
+
+/// Streams `samples.bin`, `samples.1.bin`, ... of a run directory through `f`, in log order.
+/// No segment at all, or a file that is not a sample log, is an error; damaged frames are
+/// skipped and counted.
+fn read_segments(dir: &Path, mut f: impl FnMut(Frame)) -> anyhow::Result<LogCounts> {
     use anyhow::Context;
-    let mut log = Log::default();
+    let mut counts = LogCounts::default();
     for n in 0.. {
         let p = dir.join(segment_file("samples.bin", n));
         if !p.exists() {
             break;
         }
-        let f = std::fs::File::open(&p).with_context(|| format!("cannot read {}", p.display()))?;
-        let rep = binlog::read_all(std::io::BufReader::new(f), |fr| log.add(fr))
+        let file =
+            std::fs::File::open(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        let rep = binlog::read_all(file, &mut f)
             .map_err(|e: LogError| anyhow::anyhow!("{}: {e}", p.display()))?;
-        log.segments += 1;
-        log.read.frames += rep.frames;
-        log.read.corrupt += rep.corrupt;
-        log.read.skipped_bytes += rep.skipped_bytes;
-        log.read.truncated_tail_bytes += rep.truncated_tail_bytes;
+        counts.segments += 1;
+        counts.read.frames += rep.frames;
+        counts.read.corrupt += rep.corrupt;
+        counts.read.skipped_bytes += rep.skipped_bytes;
+        counts.read.truncated_tail_bytes += rep.truncated_tail_bytes;
     }
-    log.meas.finish();
-    log.est.finish();
-    log.cmd.finish();
-    if log.segments == 0 {
+    if counts.segments == 0 {
         anyhow::bail!(
             "no sample log in {} (samples.bin): is it a run directory?",
             dir.display()
         );
     }
+    Ok(counts)
+}
+
+/// Reads every segment of a run's log into memory, sorted by seq: the replay of a log whose
+/// seqs do not rise through the file (a restart's overlap), which [`stream`] cannot join.
+pub fn load(dir: &Path) -> anyhow::Result<Log> {
+    let mut log = Log::default();
+    let mut foreign = 0;
+    let counts = read_segments(dir, |f| match record(f) {
+        Some(Record::Measurement(m)) => log.meas.push(m),
+        Some(Record::Estimate(e)) => log.est.push(e),
+        Some(Record::Command(c)) => log.cmd.push(c),
+        Some(Record::Foreign) => foreign += 1,
+        None => {}
+    })?;
+    log.counts = LogCounts {
+        foreign_commands: foreign,
+        ..counts
+    };
+    log.meas.finish();
+    log.est.finish();
+    log.cmd.finish();
     Ok(log)
 }
 
-impl Log {
-    fn add(&mut self, f: Frame) {
-        match f {
-            Frame::Measurement(m) if !m.stamp.is_end_of_run() => {
-                self.meas.push(m);
-            }
-            Frame::Estimate(e) if !e.stamp.is_end_of_run() => {
-                self.est.push(e);
-            }
-            Frame::Command(c) if !c.stamp.is_end_of_run() => {
-                if c.from_controller() {
-                    self.cmd.push(c);
-                } else {
-                    self.foreign_commands += 1;
-                }
-            }
-            _ => {}
+/// A streamed replay's result.
+pub struct Replayed {
+    pub outcome: Outcome,
+    pub counts: LogCounts,
+    /// The most frames held at once, waiting for the other topics of their tick.
+    pub held_peak: usize,
+}
+
+pub enum Streamed {
+    Done(Box<Replayed>),
+    /// A topic's seqs fall or repeat somewhere in the log: replay it from [`load`].
+    Unsorted,
+}
+
+/// Replays a run's log as it reads it, front to back. The logger writes each topic in seq
+/// order, a poll's worth of one topic after the other's, so joining the three topics into
+/// ticks needs only the frames between their positions in the file: an hour's log replays
+/// in the memory of a second's. A log where a topic's seqs do not rise (a restart's
+/// overlap, a duplicate) is reported as [`Streamed::Unsorted`].
+pub fn stream(dir: &Path, mut r: Replayer) -> anyhow::Result<Streamed> {
+    let mut join = Join::default();
+    let counts = read_segments(dir, |f| join.push(f, &mut r))?;
+    if join.unsorted {
+        return Ok(Streamed::Unsorted);
+    }
+    join.emit(&mut r, true);
+    Ok(Streamed::Done(Box::new(Replayed {
+        outcome: r.finish(join.measurements),
+        counts: LogCounts {
+            foreign_commands: join.foreign_commands,
+            ..counts
+        },
+        held_peak: join.held_peak,
+    })))
+}
+
+/// The three topics' frames not yet joined into a tick, each queue in rising seq order.
+#[derive(Default)]
+struct Join {
+    meas: VecDeque<MeasurementV1>,
+    est: VecDeque<EstimateV2>,
+    cmd: VecDeque<CommandV2>,
+    /// The last seq queued of each topic (measurement, estimate, command).
+    last: [Option<u64>; 3],
+    unsorted: bool,
+    measurements: u64,
+    foreign_commands: u64,
+    held_peak: usize,
+}
+
+impl Join {
+    fn push(&mut self, f: Frame, r: &mut Replayer) {
+        if self.unsorted {
+            return;
         }
+        let Some(rec) = record(f) else { return };
+        let (topic, seq) = match &rec {
+            Record::Measurement(m) => (0, m.stamp.seq),
+            Record::Estimate(e) => (1, e.stamp.seq),
+            Record::Command(c) => (2, c.stamp.seq),
+            Record::Foreign => {
+                self.foreign_commands += 1;
+                return;
+            }
+        };
+        if self.last[topic].is_some_and(|l| l >= seq) {
+            self.unsorted = true;
+            return;
+        }
+        self.last[topic] = Some(seq);
+        match rec {
+            Record::Measurement(m) => {
+                self.measurements += 1;
+                self.meas.push_back(m);
+            }
+            Record::Estimate(e) => self.est.push_back(e),
+            Record::Command(c) => self.cmd.push_back(c),
+            Record::Foreign => {}
+        }
+        self.held_peak = self
+            .held_peak
+            .max(self.meas.len() + self.est.len() + self.cmd.len());
+        self.emit(r, false);
+    }
+
+    /// Replays every estimate whose measurement and command are known to be there or not:
+    /// a later seq of their topic is queued, or the log has `ended`.
+    fn emit(&mut self, r: &mut Replayer, ended: bool) {
+        while let Some(k) = self.est.front().map(|e| e.stamp.seq) {
+            if !(settled(&mut self.meas, k, ended) && settled(&mut self.cmd, k, ended)) {
+                return;
+            }
+            let (m, c) = (take(&mut self.meas, k), take(&mut self.cmd, k));
+            if let Some(e) = self.est.pop_front() {
+                r.tick(k, &e, m.as_ref(), c.as_ref());
+            }
+        }
+    }
+}
+
+/// Drops what comes before seq `k` (no estimate of its tick is left to come); whether the
+/// queue can now say if `k` is in the log.
+fn settled<T: Sample>(q: &mut VecDeque<T>, k: u64, ended: bool) -> bool {
+    while q.front().is_some_and(|x| x.stamp().seq < k) {
+        q.pop_front();
+    }
+    ended || !q.is_empty()
+}
+
+fn take<T: Sample>(q: &mut VecDeque<T>, k: u64) -> Option<T> {
+    if q.front().is_some_and(|x| x.stamp().seq == k) {
+        q.pop_front()
+    } else {
+        None
     }
 }
 
@@ -174,7 +326,7 @@ pub struct Divergence {
 }
 
 /// One tick of the replay, for the what-if CSV and plots.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct ReplayRow {
     pub seq: u64,
     pub t: f64,
@@ -192,7 +344,7 @@ pub struct ReplayRow {
     pub replayed_delta1_v: f64,
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug, Default, PartialEq)]
 pub struct Outcome {
     /// Measurements in the log.
     pub ticks: u64,
@@ -244,114 +396,161 @@ fn compare_command(
     .map(|(f, x, y)| (f, y, x))
 }
 
-/// Replays the log through `obs` and `ctl`. `what_if`: the step functions are not the run's
-/// own, so the delta1 the observer gets is the replayed controller's, not the recorded one.
-pub fn replay(
-    log: &Log,
-    mut obs: Observer,
-    mut ctl: Controller,
+/// The observer and the controller re-run tick by tick, each step compared with the recorded
+/// one: one body for both ways of reading the log ([`replay`] from memory, [`stream`]).
+pub struct Replayer {
+    obs: Observer,
+    ctl: Controller,
     dt: f64,
+    /// The step functions are not the run's own, so the delta1 the observer gets is the
+    /// replayed controller's, not the recorded one.
     what_if: bool,
-) -> Outcome {
-    let mut out = Outcome {
-        ticks: log.meas.len() as u64,
-        ..Default::default()
-    };
-    let diverge = |out: &mut Outcome, d: Divergence| {
-        if out.first_divergence.is_none() {
-            out.first_divergence = Some(d);
+    /// Keep a [`ReplayRow`] per command (for the what-if CSV and plots).
+    keep_rows: bool,
+    out: Outcome,
+    /// The observer's state is known until a step it made on input the log lacks.
+    obs_known: bool,
+    prev_cmd: Option<trms_core::control::Command>,
+    prev_seq: Option<u64>,
+    prev_est: Option<u64>,
+}
+
+impl Replayer {
+    pub fn new(obs: Observer, ctl: Controller, dt: f64, what_if: bool, keep_rows: bool) -> Self {
+        Self {
+            obs,
+            ctl,
+            dt,
+            what_if,
+            keep_rows,
+            out: Outcome::default(),
+            obs_known: true,
+            prev_cmd: None,
+            prev_seq: None,
+            prev_est: None,
         }
-    };
-    // The observer's state is known until a step it made on input the log lacks.
-    let mut obs_known = true;
-    let mut prev_cmd: Option<trms_core::control::Command> = None;
-    let mut prev_seq: Option<u64> = None;
-    let mut prev_est: Option<u64> = None;
-    let (mut meas, mut cmds) = (log.meas.cursor(), log.cmd.cursor());
-    for (k, rec_e) in log.est.iter() {
+    }
+
+    /// `ticks`: the measurements in the log.
+    fn finish(self, ticks: u64) -> Outcome {
+        Outcome { ticks, ..self.out }
+    }
+
+    fn diverge(&mut self, d: Divergence) {
+        if self.out.first_divergence.is_none() {
+            self.out.first_divergence = Some(d);
+        }
+    }
+
+    /// The recorded estimate of tick `k`, with that tick's measurement and the controller's
+    /// command where the log holds them.
+    fn tick(
+        &mut self,
+        k: u64,
+        rec_e: &EstimateV2,
+        m: Option<&MeasurementV1>,
+        rec_c: Option<&CommandV2>,
+    ) {
         // The observer's last step was on the previous estimate the log holds.
-        let last_est = prev_est.replace(k);
-        let Some(m) = meas.get(k) else {
+        let last_est = self.prev_est.replace(k);
+        let Some(m) = m else {
             // The observer stepped on a measurement the log does not hold.
-            out.unreplayable += 1;
-            obs_known = false;
-            continue;
+            self.out.unreplayable += 1;
+            self.obs_known = false;
+            return;
         };
+        let e = self.observe(k, rec_e, m, last_est);
+        let Some(rec_c) = rec_c else {
+            return; // The controller did not step on this estimate (dead, stopped, or lost).
+        };
+        if rec_c.restarted() {
+            self.ctl.restart();
+        }
+        // The run's own replay feeds the controller the recorded estimate (what it got);
+        // a what-if feeds it the replayed one.
+        let est = if self.what_if { e } else { rec_e.estimate() };
+        let (r, c) = self.ctl.step(k, &est);
+        self.ctl.after_output();
+        self.prev_cmd = Some(c);
+        self.prev_seq = Some(k);
+        self.out.commands_compared += 1;
+        if let Some((field, recorded, replayed)) = compare_command(&c, &r, rec_c) {
+            let why = if self.what_if {
+                "a what-if: another configuration or law"
+            } else if !self.obs_known {
+                "the log lacks a measurement the observer had before this tick"
+            } else {
+                "the controller computed another value from the same estimate"
+            };
+            self.diverge(Divergence {
+                tick: k,
+                stage: "command",
+                field,
+                recorded,
+                replayed,
+                why: why.into(),
+            });
+        }
+        if self.keep_rows {
+            self.out.rows.push(self.row(k, m, rec_c, &c));
+        }
+    }
+
+    /// The observer's step on measurement `k`, begun as the recorded one began.
+    fn observe(
+        &mut self,
+        k: u64,
+        rec_e: &EstimateV2,
+        m: &MeasurementV1,
+        last_est: Option<u64>,
+    ) -> Estimate {
         match rec_e.start() {
             Start::Continuing => {}
             Start::NewProcess => {
-                obs.restart();
-                obs_known = true;
+                self.obs.restart();
+                self.obs_known = true;
             }
             Start::AfterGap => {
-                obs.restart_after_gap(last_est.map_or(0, |l| k.saturating_sub(l + 1)));
-                obs_known = true;
+                self.obs
+                    .restart_after_gap(last_est.map_or(0, |l| k.saturating_sub(l + 1)));
+                self.obs_known = true;
             }
         }
-        let delta1 = if what_if {
-            prev_cmd
-                .filter(|_| prev_seq == Some(k.wrapping_sub(1)))
+        let delta1 = if self.what_if {
+            self.prev_cmd
+                .filter(|_| self.prev_seq == Some(k.wrapping_sub(1)))
                 .map(|c| c.delta1)
         } else {
             rec_e.delta1_input()
         };
-        let e = obs.step(&m.measurement(), delta1);
-        if obs_known && !what_if {
-            out.estimates_compared += 1;
+        let e = self.obs.step(&m.measurement(), delta1);
+        if self.obs_known && !self.what_if {
+            self.out.estimates_compared += 1;
             if let Some((field, recorded, replayed)) = compare_estimate(&e, rec_e) {
-                let why =
-                    "the observer computed another value from the same measurement and delta1"
-                        .into();
-                diverge(
-                    &mut out,
-                    Divergence {
-                        tick: k,
-                        stage: "estimate",
-                        field,
-                        recorded,
-                        replayed,
-                        why,
-                    },
-                );
-            }
-        }
-        let Some(rec_c) = cmds.get(k) else {
-            continue; // The controller did not step on this estimate (dead, stopped, or lost).
-        };
-        if rec_c.restarted() {
-            ctl.restart();
-        }
-        // The run's own replay feeds the controller the recorded estimate (what it got);
-        // a what-if feeds it the replayed one.
-        let est = if what_if { e } else { rec_e.estimate() };
-        let (r, c) = ctl.step(k, &est);
-        ctl.after_output();
-        prev_cmd = Some(c);
-        prev_seq = Some(k);
-        out.commands_compared += 1;
-        if let Some((field, recorded, replayed)) = compare_command(&c, &r, rec_c) {
-            let why = if what_if {
-                "a what-if: another configuration or law".to_string()
-            } else if !obs_known {
-                "the log lacks a measurement the observer had before this tick".to_string()
-            } else {
-                "the controller computed another value from the same estimate".to_string()
-            };
-            diverge(
-                &mut out,
-                Divergence {
+                self.diverge(Divergence {
                     tick: k,
-                    stage: "command",
+                    stage: "estimate",
                     field,
                     recorded,
                     replayed,
-                    why,
-                },
-            );
+                    why: "the observer computed another value from the same measurement and delta1"
+                        .into(),
+                });
+            }
         }
-        out.rows.push(ReplayRow {
+        e
+    }
+
+    fn row(
+        &self,
+        k: u64,
+        m: &MeasurementV1,
+        rec_c: &CommandV2,
+        c: &trms_core::control::Command,
+    ) -> ReplayRow {
+        ReplayRow {
             seq: k,
-            t: k as f64 * dt,
+            t: k as f64 * self.dt,
             ref_h: rec_c.ref_raw[0],
             ref_v: rec_c.ref_raw[1],
             a_h: m.angle[0],
@@ -364,15 +563,178 @@ pub fn replay(
             recorded_delta1_v: rec_c.delta1[1],
             replayed_delta1_h: c.delta1.h,
             replayed_delta1_v: c.delta1.v,
-        });
+        }
     }
-    out
+}
+
+/// Replays a log read into memory (see [`load`]).
+pub fn replay(log: &Log, mut r: Replayer) -> Outcome {
+    let (mut meas, mut cmds) = (log.meas.cursor(), log.cmd.cursor());
+    for (k, e) in log.est.iter() {
+        r.tick(k, e, meas.get(k), cmds.get(k));
+    }
+    r.finish(log.meas.len() as u64)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use trms_contract::samples::Stamp;
+    use trms_core::config::Config;
+    use trms_core::control::LawKind;
+    use trms_core::model::RateState;
+    use trms_core::plant::Measurement;
+    use trms_core::scenario::{Scenario, ScenarioName};
+
+    fn replayer(keep_rows: bool) -> Replayer {
+        let cfg = Config::default();
+        let sc = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
+        let (obs, ctl) = trms_core::sim::build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+        Replayer::new(obs, ctl, cfg.loop_.dt(), false, keep_rows)
+    }
+
+    /// The frames a stack would log for `ticks` ticks: the default observer and controller
+    /// stepped on a swinging beam's measurements, the observer fed the last command's delta1.
+    fn frames(ticks: u64) -> Vec<Vec<Frame>> {
+        let cfg = Config::default();
+        let sc = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
+        let (mut obs, mut ctl) = trms_core::sim::build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
+        let (mut delta1, mut duty) = (None, Axes::splat(0.0));
+        let mut topics = vec![Vec::new(), Vec::new(), Vec::new()];
+        for k in 0..ticks {
+            let t = k as f64 * 1e-3;
+            let m = Measurement {
+                angle: Axes {
+                    h: 0.3 * (0.7 * t).sin(),
+                    v: -0.5 + 0.4 * (1.1 * t).sin(),
+                },
+                rate: Axes::splat(f64::NAN),
+                applied_duty: duty,
+            };
+            let e = obs.step(&m, delta1);
+            let (r, c) = ctl.step(k, &e);
+            ctl.after_output();
+            let stamp = Stamp {
+                seq: k,
+                ..Default::default()
+            };
+            let truth = RateState::default();
+            topics[0].push(Frame::Measurement(MeasurementV1::new(stamp, &m, &truth, 0)));
+            let est = EstimateV2::new(stamp, &e, 0, 0, delta1, Start::Continuing);
+            topics[1].push(Frame::Estimate(est));
+            topics[2].push(Frame::Command(CommandV2::new(stamp, &c, &r, 0, false)));
+            (delta1, duty) = (Some(c.delta1), c.duty);
+        }
+        topics
+    }
+
+    /// The topics interleaved as the logger writes them: `batch` of each in turn.
+    fn as_logged(topics: &[Vec<Frame>], batch: usize) -> Vec<Frame> {
+        let mut out = Vec::new();
+        let n = topics.iter().map(Vec::len).max().unwrap_or(0);
+        for i in (0..n).step_by(batch) {
+            for t in topics {
+                out.extend_from_slice(&t[i.min(t.len())..(i + batch).min(t.len())]);
+            }
+        }
+        out
+    }
+
+    /// A run directory with `frames` as its samples.bin, removed on drop.
+    struct RunDir(std::path::PathBuf);
+
+    impl RunDir {
+        fn new(name: &str, frames: &[Frame]) -> Self {
+            let d = std::env::temp_dir().join(format!("trms-replay-{}-{name}", std::process::id()));
+            std::fs::create_dir_all(&d).unwrap();
+            let mut f =
+                std::io::BufWriter::new(std::fs::File::create(d.join("samples.bin")).unwrap());
+            binlog::write_header(&mut f).unwrap();
+            for fr in frames {
+                match fr {
+                    Frame::Measurement(m) => binlog::write_sample(&mut f, m),
+                    Frame::Estimate(e) => binlog::write_sample(&mut f, e),
+                    Frame::Command(c) => binlog::write_sample(&mut f, c),
+                }
+                .unwrap();
+            }
+            Self(d)
+        }
+    }
+
+    impl Drop for RunDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn streamed(dir: &RunDir) -> (Outcome, usize) {
+        match stream(&dir.0, replayer(true)).unwrap() {
+            Streamed::Done(r) => (r.outcome, r.held_peak),
+            Streamed::Unsorted => panic!("streamed as unsorted"),
+        }
+    }
+
+    fn loaded(dir: &RunDir) -> Outcome {
+        replay(&load(&dir.0).unwrap(), replayer(true))
+    }
+
+    /// Read front to back, the replay is the one from memory, bit for bit, and holds no
+    /// more than the frames of a logger's poll.
+    #[test]
+    fn a_streamed_replay_is_the_loaded_one_in_the_memory_of_a_poll() {
+        let batch = 10;
+        let dir = RunDir::new("stream", &as_logged(&frames(1500), batch));
+        let (s, held) = streamed(&dir);
+        assert_eq!(s.first_divergence, None, "{:?}", s.first_divergence);
+        assert_eq!(
+            (s.ticks, s.commands_compared, s.estimates_compared),
+            (1500, 1500, 1500)
+        );
+        assert_eq!(s, loaded(&dir));
+        assert!(held <= 3 * batch, "held {held} frames");
+    }
+
+    /// Gaps in every topic (a logger outage, damaged frames, a dead controller) and rogue
+    /// commands: the streamed replay still is the loaded one.
+    #[test]
+    fn a_log_with_gaps_streams_as_it_loads() {
+        let mut topics = frames(1200);
+        topics[0].retain(|f| !(300..340).contains(&f.seq()) && f.seq() != 500);
+        topics[1].retain(|f| !(300..320).contains(&f.seq()) && f.seq() != 900);
+        topics[2].retain(|f| !(600..800).contains(&f.seq()));
+        let mut rogue = CommandV2::default();
+        rogue.stamp.seq = 650;
+        topics[2].insert(400, Frame::Command(rogue));
+        let dir = RunDir::new("gaps", &as_logged(&topics, 10));
+        let (s, _) = streamed(&dir);
+        assert_eq!(s, loaded(&dir));
+        assert_eq!(s.unreplayable, 21, "{s:?}");
+        assert!(s.commands_compared < 1000, "{}", s.commands_compared);
+        let Streamed::Done(r) = stream(&dir.0, replayer(false)).unwrap() else {
+            panic!("unsorted")
+        };
+        assert_eq!(r.counts.foreign_commands, 1);
+    }
+
+    /// A restart's overlap logs some ticks twice: streaming says so, and the replay from
+    /// memory keeps the last of each seq and finds the run identical.
+    #[test]
+    fn an_overlap_is_replayed_from_memory() {
+        let topics = frames(600);
+        let mut log = as_logged(&topics, 10);
+        for t in &topics {
+            log.extend_from_slice(&t[400..420]);
+        }
+        let dir = RunDir::new("overlap", &log);
+        assert!(matches!(
+            stream(&dir.0, replayer(false)).unwrap(),
+            Streamed::Unsorted
+        ));
+        let o = loaded(&dir);
+        assert_eq!(o.first_divergence, None);
+        assert_eq!((o.ticks, o.commands_compared), (600, 600));
+    }
 
     fn meas(seq: u64, angle: f64) -> MeasurementV1 {
         MeasurementV1 {

@@ -3,7 +3,7 @@
 //! for bit the recorded one, or names the first tick that differs and why; with another
 //! `--config` or `--controller` it is a what-if, written as a CSV and a plot.
 
-use crate::replay::{self, Divergence};
+use crate::replay::{self, Divergence, Replayer, Streamed};
 use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
@@ -47,6 +47,11 @@ struct Report {
     scenario: String,
     controller: String,
     segments: u32,
+    /// Replayed as read, front to back; false: a topic's seqs fall somewhere in the log (a
+    /// restart's overlap), so it was read into memory and sorted first.
+    streamed: bool,
+    /// The most frames held at once while streaming (waiting for their tick's other topics).
+    held_frames_peak: Option<usize>,
     damaged_frames: u64,
     truncated_tail_bytes: u64,
     /// Commands on the command topic that the controller did not compute (rogue publishers).
@@ -82,18 +87,33 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
         .and_then(|s| s.controller.parse::<LawKind>().ok());
     let law = a.controller.or(recorded_law).unwrap_or_default();
     let what_if = a.config.is_some() || recorded_law.is_some_and(|l| l != law);
-    let log = replay::load(&a.run)?;
     let model = cfg.core.model()?;
     let sc = Scenario::new(scenario, &model);
-    let (obs, mut ctl) = trms_core::sim::build_loop(&cfg.core, &sc, law)?;
-    // The planner's iterations on a second core, as the stack's controller runs them (the
-    // same commands either way): replay is then bound by the loop's own per-tick work.
-    if cfg.stack.plan_solve == PlanSolve::Worker {
-        ctl.solve_plan_on_worker()
-            .context("starting the planner's worker thread")?;
-    }
+    let keep_rows = what_if || a.out.is_some();
+    let replayer = || -> anyhow::Result<Replayer> {
+        let (obs, mut ctl) = trms_core::sim::build_loop(&cfg.core, &sc, law)?;
+        // The planner's iterations on a second core, as the stack's controller runs them
+        // (the same commands either way): replay is then bound by the loop's own work.
+        if cfg.stack.plan_solve == PlanSolve::Worker {
+            ctl.solve_plan_on_worker()
+                .context("starting the planner's worker thread")?;
+        }
+        Ok(Replayer::new(
+            obs,
+            ctl,
+            cfg.core.loop_.dt(),
+            what_if,
+            keep_rows,
+        ))
+    };
+    let (out, counts, held_frames_peak) = match replay::stream(&a.run, replayer()?)? {
+        Streamed::Done(r) => (r.outcome, r.counts, Some(r.held_peak)),
+        Streamed::Unsorted => {
+            let log = replay::load(&a.run)?;
+            (replay::replay(&log, replayer()?), log.counts, None)
+        }
+    };
     let dt = cfg.core.loop_.dt();
-    let out = replay::replay(&log, obs, ctl, dt, what_if);
     let replay_s = t0.elapsed().as_secs_f64();
     let rep = Report {
         ticks: out.ticks,
@@ -104,10 +124,12 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
         what_if,
         scenario: scenario.name().into(),
         controller: law.name().into(),
-        segments: log.segments,
-        damaged_frames: log.read.corrupt,
-        truncated_tail_bytes: log.read.truncated_tail_bytes,
-        foreign_commands: log.foreign_commands,
+        segments: counts.segments,
+        streamed: held_frames_peak.is_some(),
+        held_frames_peak,
+        damaged_frames: counts.read.corrupt,
+        truncated_tail_bytes: counts.read.truncated_tail_bytes,
+        foreign_commands: counts.foreign_commands,
         unreplayable: out.unreplayable,
         replay_s,
         speed_x: out.ticks as f64 * dt / replay_s.max(1e-9),
