@@ -324,6 +324,10 @@ impl Config {
         for (key, v) in [
             ("plan.angle_weight", p.angle_weight),
             ("plan.duty_rate_weight", p.duty_rate_weight),
+            (
+                "plan.recovery_duty_rate_weight",
+                p.recovery_duty_rate_weight,
+            ),
         ] {
             positive_axes(key, v)?;
         }

@@ -42,8 +42,13 @@ pub struct PlanConfig {
     pub block_s: f64,
     /// Weight of each axis' absolute angle error.
     pub angle_weight: Axes<f64>,
-    /// Price of duty variation per axis (per unit of total variation).
+    /// Price of duty variation per axis (per unit of total variation) in a plan that the
+    /// reference began (the start, a new segment): a manoeuvre, planned smooth.
     pub duty_rate_weight: Axes<f64>,
+    /// The price in a plan begun from the rig's state because it had left the last one (a
+    /// disturbance, a loss of thrust): a recovery may use every rotor at once, e.g. the tail
+    /// rotor's reaction to lift the beam while the main rotor is saturated.
+    pub recovery_duty_rate_weight: Axes<f64>,
     /// Errors below this are weighted as if this large, rad.
     pub angle_floor_rad: f64,
     /// Duty steps below this are priced as if this large.
@@ -79,6 +84,7 @@ impl Default for PlanConfig {
             block_s: 0.1,
             angle_weight: Axes::new(4.0, 1.0),
             duty_rate_weight: Axes::new(4.0, 10.0),
+            recovery_duty_rate_weight: Axes::new(4.0, 10.0),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             qp_iterations: 8,
@@ -148,6 +154,9 @@ pub struct Planner {
     resync_holdoff_ticks: u64,
     /// Tick of the last (re)start from the rig's state.
     last_start_k: u64,
+    /// The plan in force began from the rig's state, not from the reference (see
+    /// [`PlanConfig::recovery_duty_rate_weight`]).
+    recovering: bool,
     /// Where the plan was last new (see [`PlanConfig::new_plan_s`]), and for how long.
     new_plan_k: u64,
     new_plan_ticks: u64,
@@ -171,6 +180,7 @@ impl Planner {
             weights: Weights {
                 angle: cfg.angle_weight,
                 duty_rate: cfg.duty_rate_weight,
+                recovery_duty_rate: cfg.recovery_duty_rate_weight,
                 angle_floor_rad: cfg.angle_floor_rad,
                 duty_floor: cfg.duty_floor,
                 duty_min: limits.duty_min,
@@ -197,6 +207,7 @@ impl Planner {
             resync_threshold_rad: cfg.resync_threshold_rad,
             resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
             last_start_k: 0,
+            recovering: false,
             new_plan_k: 0,
             new_plan_ticks: (cfg.new_plan_s / dt).round() as u64,
             last_angle: Axes::splat(0.0),
@@ -247,6 +258,7 @@ impl Planner {
         self.segment = segment.1;
         self.last_start_k = k;
         self.last_angle = state.angle;
+        self.recovering = false;
         self.new_block(k);
         self.started = true;
     }
@@ -264,6 +276,7 @@ impl Planner {
             self.x = self.model.momentum_state(state).to_array();
             self.u_next = self.duty_at_tick(k);
             self.last_start_k = k;
+            self.recovering = true;
             self.new_block(k);
         }
         left
@@ -312,6 +325,7 @@ impl Planner {
             self.u_next = self.duty_at_tick(k);
             self.segment_index = segment.0;
             self.segment = segment.1;
+            self.recovering = false;
             self.new_block(k);
         } else if k == self.block_k + self.block_ticks {
             self.adopt(k);
@@ -367,9 +381,9 @@ impl Planner {
             (t0, self.segment),
             self.load,
         );
-        let new_plan = k - self.new_plan_k < self.new_plan_ticks;
+        let (new_plan, recovery) = (k - self.new_plan_k < self.new_plan_ticks, self.recovering);
         self.solve
-            .begin(|s| s.begin(x, ramp, z, segment, (load, new_plan)));
+            .begin(|s| s.begin(x, ramp, z, segment, (load, new_plan, recovery)));
     }
 
     /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
@@ -642,6 +656,45 @@ mod tests {
         // The first block is the ramp to the hover duty, the same for all; the first
         // iteration's knots shape the duty from the tick after its end.
         assert_eq!(first_difference, Some(101));
+    }
+
+    /// A plan begun from the rig's state (a resync) is priced by the recovery weight, a plan
+    /// the reference began by the manoeuvre weight: two planners that differ in the recovery
+    /// weight alone plan the same until the rig leaves the plan, and differently after.
+    #[test]
+    fn a_recovery_is_priced_by_the_recovery_weight() {
+        let shape = Shape::Constant {
+            value_rad: Axes::new(0.5, 0.2),
+        };
+        let seg = |k: u64| shape.segment(k as f64 * 1e-3);
+        let x0 = RateState {
+            angle: Axes::new(0.0, -0.4),
+            ..Default::default()
+        };
+        let planner = |recovery_h: f64| {
+            let cfg = PlanConfig {
+                duty_rate_weight: Axes::new(128.0, 10.0),
+                recovery_duty_rate_weight: Axes::new(recovery_h, 10.0),
+                ..PlanConfig::default()
+            };
+            let mut p = Planner::new(Model::default(), ActuatorLimits::default(), &cfg, 1e-3);
+            p.reset(0, &x0, Axes::splat(0.0), seg(0));
+            p
+        };
+        let d = Axes::splat(0.0);
+        let (mut light, mut heavy) = (planner(4.0), planner(128.0));
+        for k in 0..1500 {
+            assert_eq!(light.sample(k, seg, d), heavy.sample(k, seg, d), "tick {k}");
+        }
+        // A push: the rig is 0.2 rad off the plan in yaw.
+        let pushed = |p: &Planner| RateState {
+            angle: p.last_angle + Axes::new(0.2, 0.0),
+            ..Default::default()
+        };
+        let (lp, hp) = (pushed(&light), pushed(&heavy));
+        assert!(light.resync_if_left(1500, &lp) && heavy.resync_if_left(1500, &hp));
+        let differ = (1500..3000).any(|k| light.sample(k, seg, d) != heavy.sample(k, seg, d));
+        assert!(differ, "the recovery weight changed nothing");
     }
 
     /// The same plan however the ticks arrive: a gap is stepped through.

@@ -258,6 +258,7 @@ mod tests {
         let weights = Weights {
             angle: Axes::new(4.0, 1.0),
             duty_rate: Axes::new(4.0, 10.0),
+            recovery_duty_rate: Axes::new(4.0, 10.0),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             duty_min: Axes::splat(f64::NAN),
@@ -277,7 +278,7 @@ mod tests {
                 (Axes::new(0.1, 0.6), Axes::new(0.1, 0.6)),
                 [Axes::new(0.1, 0.6); NK],
                 (0.0, seg),
-                (Axes::splat(0.0), false),
+                (Axes::splat(0.0), false, false),
             )
         });
         let finished = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.finish()));

@@ -53,8 +53,10 @@ pub const SETUP_UNITS: usize = 1 + HORIZON_UNITS + HESSIAN_UNITS + 1;
 pub struct Weights {
     /// `q`: weight of each axis' absolute angle error.
     pub angle: Axes<f64>,
-    /// `rho`: price of duty variation per axis.
+    /// `rho`: price of duty variation per axis, in a plan the reference began.
     pub duty_rate: Axes<f64>,
+    /// `rho` in a plan begun from the rig's state, after it had left the last one.
+    pub recovery_duty_rate: Axes<f64>,
     /// Errors below this (rad) are weighted as if this large (the reweighting's floor).
     pub angle_floor_rad: f64,
     /// Duty steps below this are priced as if this large.
@@ -239,6 +241,9 @@ pub struct Solve {
     steps_done: usize,
     /// The iteration is one of a new plan's first: it takes `new_plan_steps` steps.
     new_plan: bool,
+    /// The plan began from the rig's state (a recovery): its duty variation is priced at
+    /// `recovery_duty_rate`.
+    recovery: bool,
 }
 
 impl Solve {
@@ -263,20 +268,22 @@ impl Solve {
             qp: BoxQp::default(),
             steps_done: 0,
             new_plan: false,
+            recovery: false,
         }
     }
 
     /// Starts an iteration for the horizon that begins after the block now running: plan
     /// state `x_now` with the ramp `u_cur -> u0` over this block, knots `z` after it, the
     /// horizon starting at time `t0` within `segment`, under the constant torque `load`;
-    /// `new_plan`: one of a new plan's first iterations.
+    /// `new_plan`: one of a new plan's first iterations; `recovery`: of a plan begun from the
+    /// rig's state.
     pub fn begin(
         &mut self,
         x_now: [f64; 6],
         (u_cur, u0): (Axes<f64>, Axes<f64>),
         z: [Axes<f64>; NK],
         (t0, segment): (f64, Segment),
-        (load, new_plan): (Axes<f64>, bool),
+        (load, new_plan, recovery): (Axes<f64>, bool, bool),
     ) {
         self.x_now = x_now;
         self.u_cur = u_cur;
@@ -288,6 +295,7 @@ impl Solve {
         self.stage = Stage::Predict;
         self.steps_done = 0;
         self.new_plan = new_plan;
+        self.recovery = recovery;
     }
 
     pub fn is_ready(&self) -> bool {
@@ -475,16 +483,18 @@ impl Solve {
             }
             self.qp.g[i] = g;
         }
+        let rate = if self.recovery {
+            wts.recovery_duty_rate
+        } else {
+            wts.duty_rate
+        };
         let mut prev_knot = 0;
         for i in 0..NK {
             let spacing = (KNOTS[i] - prev_knot) as f64;
             prev_knot = KNOTS[i];
             let prev = if i == 0 { self.u0 } else { self.z[i - 1] };
             let step = self.z[i] - prev;
-            for (a, (st, rho)) in [(step.h, wts.duty_rate.h), (step.v, wts.duty_rate.v)]
-                .into_iter()
-                .enumerate()
-            {
+            for (a, (st, rho)) in [(step.h, rate.h), (step.v, rate.v)].into_iter().enumerate() {
                 let k = rho / spacing * wts.duty_floor / st.abs().max(wts.duty_floor);
                 let vi = 2 * i + a;
                 self.qp.h[vi][vi] += k;
@@ -566,6 +576,7 @@ mod tests {
         let wts = Weights {
             angle: Axes::new(4.0, 1.0),
             duty_rate: Axes::new(4.0, 10.0),
+            recovery_duty_rate: Axes::new(4.0, 10.0),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             duty_min: Axes::new(-0.65, -1.0),
@@ -585,7 +596,7 @@ mod tests {
             (Axes::new(0.1, 0.6), Axes::new(0.1, 0.65)),
             z,
             (0.0, seg),
-            (Axes::splat(0.0), false),
+            (Axes::splat(0.0), false, false),
         );
         while sv.stage != Stage::Gradient {
             sv.unit(&model, &wts);
@@ -610,6 +621,7 @@ mod tests {
         let wts = Weights {
             angle: Axes::splat(1.0),
             duty_rate: Axes::splat(0.1),
+            recovery_duty_rate: Axes::splat(0.1),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
             duty_min: Axes::new(-0.65, -1.0),
@@ -625,7 +637,7 @@ mod tests {
             level_rad: Axes::splat(0.0),
         };
         let mut sv = Solve::new(0.1);
-        sv.begin(x0, (u, u), z, (0.0, seg), (Axes::splat(0.0), false));
+        sv.begin(x0, (u, u), z, (0.0, seg), (Axes::splat(0.0), false, false));
         sv.unit(&model, &wts); // predict
         let x_start = sv.x;
         for b in 0..BLOCKS {
