@@ -33,8 +33,8 @@ fn mean(it: impl Iterator<Item = f64>) -> f64 {
     s / n as f64
 }
 
-/// The tracking targets (measured today: square 64.7 + 74.4 = 139.1, sine 1.2 + 33.6 =
-/// 34.8): H + V within 1.15x of the optimal-control figures of this model (127.4 and 32.7),
+/// The tracking targets (measured 2026-12-21: square 69.7 + 73.1 = 142.8, sine 0.96 +
+/// 35.8 = 36.8): H + V within 1.15x of the optimal-control figures of this model (127.4 and 32.7),
 /// yaw at or below the paper's SMDO-SMC, and better than the PID in every cell.
 #[test]
 fn tracking_meets_the_targets_and_beats_pid_everywhere() {
@@ -67,21 +67,24 @@ fn tracking_meets_the_targets_and_beats_pid_everywhere() {
     }
 }
 
-/// Duty total variation at least 10x below the classical SMC's in all four cells.
+/// Duty total variation at least 10x below the classical SMC's and no more than the PID's in
+/// all four cells (square yaw, the tightest: 0.125 against the PID's 0.134).
 #[test]
-fn duties_are_ten_times_calmer_than_the_classical_smc() {
+fn duties_are_ten_times_calmer_than_the_classical_smc_and_no_busier_than_pid() {
     for name in [ScenarioName::Square, ScenarioName::Sine] {
         let (ours, _) = run(name, LawKind::SmdoSmc);
         let (smc, _) = run(name, LawKind::Smc);
-        for (o, s, ax) in [
-            (ours.chattering.h, smc.chattering.h, "h"),
-            (ours.chattering.v, smc.chattering.v, "v"),
+        let (pid, _) = run(name, LawKind::Pid);
+        for (o, s, p, ax) in [
+            (ours.chattering.h, smc.chattering.h, pid.chattering.h, "h"),
+            (ours.chattering.v, smc.chattering.v, pid.chattering.v, "v"),
         ] {
             assert!(
                 10.0 * o <= s,
                 "{} {ax}: smdo-smc {o} vs smc {s}",
                 name.name()
             );
+            assert!(o <= p, "{} {ax}: smdo-smc {o} vs pid {p}", name.name());
         }
         // And hardly anything above 5 Hz.
         assert!(ours.duty_rms_above_5hz.h < 0.02 && ours.duty_rms_above_5hz.v < 0.02);

@@ -83,7 +83,9 @@ impl Default for PlanConfig {
             enabled: true,
             block_s: 0.1,
             angle_weight: Axes::new(4.0, 1.0),
-            duty_rate_weight: Axes::new(4.0, 10.0),
+            // Yaw: the smallest power of two at which the training square's yaw duty varies
+            // less than the PID's (docs/control.md, "Chattering").
+            duty_rate_weight: Axes::new(128.0, 10.0),
             recovery_duty_rate_weight: Axes::new(4.0, 10.0),
             angle_floor_rad: 0.02,
             duty_floor: 0.05,
