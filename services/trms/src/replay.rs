@@ -736,6 +736,58 @@ mod tests {
         assert_eq!((o.ticks, o.commands_compared), (600, 600));
     }
 
+    fn topic_of(f: &Frame) -> usize {
+        match f {
+            Frame::Measurement(_) => 0,
+            Frame::Estimate(_) => 1,
+            Frame::Command(_) => 2,
+        }
+    }
+
+    /// Whether some topic's seqs fail to rise through the log.
+    fn unsorted(log: &[Frame]) -> bool {
+        let mut last = [None; 3];
+        log.iter().any(|f| {
+            let t = topic_of(f);
+            let was = last[t].replace(f.seq());
+            was.is_some_and(|l| l >= f.seq())
+        })
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// Any log made of a run's frames, some dropped, written in batches of any size, some
+        /// repeated further on: streaming says it is unsorted exactly when a topic's seqs fall
+        /// or repeat, and otherwise replays it as the replay from memory does, bit for bit.
+        #[test]
+        fn a_streamed_replay_is_the_loaded_one_on_any_log(
+            batch in 1usize..40,
+            drops in proptest::collection::vec((0usize..3, 0u64..300), 0..40),
+            repeats in proptest::collection::vec((0usize..900, 0usize..900), 0..2),
+        ) {
+            static FRAMES: std::sync::OnceLock<Vec<Vec<Frame>>> = std::sync::OnceLock::new();
+            let mut topics = FRAMES.get_or_init(|| frames(300)).clone();
+            for (t, seq) in &drops {
+                topics[*t].retain(|f| f.seq() != *seq);
+            }
+            let mut log = as_logged(&topics, batch);
+            for (from, to) in repeats {
+                if let Some(f) = log.get(from % log.len()).copied() {
+                    log.insert((from % log.len()).max(to % log.len()), f);
+                }
+            }
+            let dir = RunDir::new("prop", &log);
+            let loaded = loaded(&dir);
+            match stream(&dir.0, replayer(true)).unwrap() {
+                Streamed::Done(r) => {
+                    proptest::prop_assert!(!unsorted(&log));
+                    proptest::prop_assert_eq!(r.outcome, loaded);
+                }
+                Streamed::Unsorted => proptest::prop_assert!(unsorted(&log)),
+            }
+        }
+    }
+
     fn meas(seq: u64, angle: f64) -> MeasurementV1 {
         MeasurementV1 {
             stamp: Stamp {
