@@ -304,3 +304,52 @@ fn config_prints_a_loadable_default() {
         "the printed default config must reproduce the built-in run"
     );
 }
+
+/// `trms robust --sample-config N` prints sample N's configuration (its truth in `[plant]`,
+/// the nominal model in `[model]`): `trms sim` on it gives that sample's figures in
+/// `trms robust --out`'s samples.csv, so a failing sample can be looked at run by run.
+#[test]
+fn a_robust_sample_reproduces_with_sim() {
+    let dir = Scratch::new("robust-sample");
+    let out = dir.path("robust");
+    let o = trms(&[
+        "robust",
+        "--samples",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
+    let headers = rd.headers().unwrap().clone();
+    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
+    let row = rd.records().nth(2).unwrap().unwrap();
+    let o = trms(&["robust", "--sample-config", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(
+        text.contains("[plant]") && text.contains("[model]"),
+        "{text}"
+    );
+    let cfg = dir.path("sample-2.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let o = trms(&[
+        "sim",
+        "--scenario",
+        "square",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for (ax, name) in [("h", "law_square_h"), ("v", "law_square_v")] {
+        let want: f64 = row[col(name)].parse().unwrap();
+        let got = v["error_index"][ax].as_f64().unwrap();
+        assert!(
+            (got - want).abs() < 1e-3,
+            "{name}: sim {got}, robust {want}"
+        );
+    }
+}

@@ -47,6 +47,10 @@ pub struct RobustArgs {
     /// Write samples.csv and a histogram of the error indices here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Print the configuration of sample INDEX (its truth in `[plant]`, the nominal model in
+    /// `[model]`) and run nothing: `trms sim --config` it to see that sample's runs.
+    #[arg(long, value_name = "INDEX")]
+    sample_config: Option<usize>,
 }
 
 /// The bounds of "bounded", rad.
@@ -176,17 +180,22 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
     let base = load_config(a.config.as_deref())?;
     let nominal = base.controller_params();
-    let configs: Vec<(usize, Config, [f64; 19])> = (0..a.samples)
-        .map(|i| {
-            let (truth, factors) = perturbed(&nominal, a.seed, i, a.spread);
-            let cfg = Config {
-                plant: truth,
-                model: ParamsOverride::all(&nominal),
-                ..base
-            };
-            (i, cfg, factors)
-        })
-        .collect();
+    let sample = |i: usize| {
+        let (truth, factors) = perturbed(&nominal, a.seed, i, a.spread);
+        let cfg = Config {
+            plant: truth,
+            model: ParamsOverride::all(&nominal),
+            ..base
+        };
+        (i, cfg, factors)
+    };
+    if let Some(i) = a.sample_config {
+        let (_, cfg, _) = sample(i);
+        cfg.validate().with_context(|| format!("sample {i}"))?;
+        print!("{}", cfg.to_toml_string());
+        return Ok(());
+    }
+    let configs: Vec<(usize, Config, [f64; 19])> = (0..a.samples).map(sample).collect();
     for (i, c, _) in &configs {
         c.validate().with_context(|| format!("sample {i}"))?;
     }
