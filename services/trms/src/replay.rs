@@ -210,13 +210,29 @@ pub enum Streamed {
     Unsorted,
 }
 
+/// How far the log may run ahead of a tick before the tick's missing samples are taken to be
+/// missing, in ticks (10 s at 1 kHz). The logger writes every topic within a poll (10 ms) of
+/// the others, so only a stage that was stopped or starved for longer than this publishes a
+/// sample later; that sample then arrives after its tick was replayed, and the log is
+/// replayed from memory instead (see [`Streamed::Unsorted`]).
+const WINDOW_TICKS: u64 = 10_000;
+
 /// Replays a run's log as it reads it, front to back. The logger writes each topic in seq
 /// order, a poll's worth of one topic after the other's, so joining the three topics into
-/// ticks needs only the frames between their positions in the file: an hour's log replays
-/// in the memory of a second's. A log where a topic's seqs do not rise (a restart's
-/// overlap, a duplicate) is reported as [`Streamed::Unsorted`].
-pub fn stream(dir: &Path, mut r: Replayer) -> anyhow::Result<Streamed> {
-    let mut join = Join::default();
+/// ticks needs only the frames between their positions in the file, at most
+/// [`WINDOW_TICKS`] ticks of them: a replay of an hour's log needs no more memory than one
+/// of a minute's, also when a stage died or was stopped. A log where a topic's seqs do not
+/// rise (a restart's overlap, a duplicate), or a sample that comes after its tick was
+/// replayed, is reported as [`Streamed::Unsorted`].
+pub fn stream(dir: &Path, r: Replayer) -> anyhow::Result<Streamed> {
+    stream_within(dir, r, WINDOW_TICKS)
+}
+
+fn stream_within(dir: &Path, mut r: Replayer, window: u64) -> anyhow::Result<Streamed> {
+    let mut join = Join {
+        window,
+        ..Join::default()
+    };
     let counts = read_segments(dir, |f| join.push(f, &mut r))?;
     if join.unsorted {
         return Ok(Streamed::Unsorted);
@@ -240,6 +256,12 @@ struct Join {
     cmd: VecDeque<CommandV2>,
     /// The last seq queued of each topic (measurement, estimate, command).
     last: [Option<u64>; 3],
+    /// The highest seq of any topic so far.
+    horizon: u64,
+    /// Every tick up to this one is replayed or given up: a sample of it now is late.
+    done: Option<u64>,
+    /// See [`WINDOW_TICKS`].
+    window: u64,
     unsorted: bool,
     measurements: u64,
     foreign_commands: u64,
@@ -261,11 +283,13 @@ impl Join {
                 return;
             }
         };
-        if self.last[topic].is_some_and(|l| l >= seq) {
+        let late = self.done.is_some_and(|d| seq <= d);
+        if late || self.last[topic].is_some_and(|l| l >= seq) {
             self.unsorted = true;
             return;
         }
         self.last[topic] = Some(seq);
+        self.horizon = self.horizon.max(seq);
         match rec {
             Record::Measurement(m) => {
                 self.measurements += 1;
@@ -282,22 +306,34 @@ impl Join {
     }
 
     /// Replays every estimate whose measurement and command are known to be there or not:
-    /// a later seq of their topic is queued, or the log has `ended`.
+    /// a later seq of their topic is queued, the log has run a window past them, or it has
+    /// `ended`. With no estimate waiting, gives up the measurements and commands a window
+    /// behind (a dead observer's ticks).
     fn emit(&mut self, r: &mut Replayer, ended: bool) {
-        while let Some(k) = self.est.front().map(|e| e.stamp.seq) {
-            if !(settled(&mut self.meas, k, ended) && settled(&mut self.cmd, k, ended)) {
+        loop {
+            let Some(k) = self.est.front().map(|e| e.stamp.seq) else {
+                if let Some(cut) = self.horizon.checked_sub(self.window) {
+                    settled(&mut self.meas, cut, true);
+                    settled(&mut self.cmd, cut, true);
+                    self.done = self.done.max(Some(cut.saturating_sub(1)));
+                }
+                return;
+            };
+            let known = ended || self.horizon >= k.saturating_add(self.window);
+            if !(settled(&mut self.meas, k, known) && settled(&mut self.cmd, k, known)) {
                 return;
             }
             let (m, c) = (take(&mut self.meas, k), take(&mut self.cmd, k));
             if let Some(e) = self.est.pop_front() {
                 r.tick(k, &e, m.as_ref(), c.as_ref());
+                self.done = Some(k);
             }
         }
     }
 }
 
 /// Drops what comes before seq `k` (no estimate of its tick is left to come); whether the
-/// queue can now say if `k` is in the log.
+/// queue can now say if `k` is in the log (`ended`: the log says it by its end).
 fn settled<T: Sample>(q: &mut VecDeque<T>, k: u64, ended: bool) -> bool {
     while q.front().is_some_and(|x| x.stamp().seq < k) {
         q.pop_front();
@@ -645,18 +681,25 @@ mod tests {
 
     impl RunDir {
         fn new(name: &str, frames: &[Frame]) -> Self {
+            Self::segmented(name, &[frames])
+        }
+
+        /// Each of `segments` in a file of its own: samples.bin, samples.1.bin, ...
+        fn segmented(name: &str, segments: &[&[Frame]]) -> Self {
             let d = std::env::temp_dir().join(format!("trms-replay-{}-{name}", std::process::id()));
             std::fs::create_dir_all(&d).unwrap();
-            let mut f =
-                std::io::BufWriter::new(std::fs::File::create(d.join("samples.bin")).unwrap());
-            binlog::write_header(&mut f).unwrap();
-            for fr in frames {
-                match fr {
-                    Frame::Measurement(m) => binlog::write_sample(&mut f, m),
-                    Frame::Estimate(e) => binlog::write_sample(&mut f, e),
-                    Frame::Command(c) => binlog::write_sample(&mut f, c),
+            for (n, frames) in segments.iter().enumerate() {
+                let path = d.join(segment_file("samples.bin", n as u32));
+                let mut f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+                binlog::write_header(&mut f).unwrap();
+                for fr in *frames {
+                    match fr {
+                        Frame::Measurement(m) => binlog::write_sample(&mut f, m),
+                        Frame::Estimate(e) => binlog::write_sample(&mut f, e),
+                        Frame::Command(c) => binlog::write_sample(&mut f, c),
+                    }
+                    .unwrap();
                 }
-                .unwrap();
             }
             Self(d)
         }
@@ -756,19 +799,28 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
-        /// Any log made of a run's frames, some dropped, written in batches of any size, some
-        /// repeated further on: streaming says it is unsorted exactly when a topic's seqs fall
-        /// or repeat, and otherwise replays it as the replay from memory does, bit for bit.
+        /// Any log made of a run's frames, some dropped, a topic ending early, written in
+        /// batches of any size over two segments, some frames repeated further on: with the
+        /// default window streaming says it is unsorted exactly when a topic's seqs fall or
+        /// repeat; with any window it otherwise replays it as the replay from memory does, bit
+        /// for bit, holding no more than a window's frames.
         #[test]
         fn a_streamed_replay_is_the_loaded_one_on_any_log(
             batch in 1usize..40,
             drops in proptest::collection::vec((0usize..3, 0u64..300), 0..40),
             repeats in proptest::collection::vec((0usize..900, 0usize..900), 0..2),
+            stops in proptest::option::of((0usize..3, 0u64..300)),
+            split in proptest::option::of(0usize..900),
+            window in proptest::prop_oneof![5u64..60, proptest::strategy::Just(WINDOW_TICKS)],
         ) {
             static FRAMES: std::sync::OnceLock<Vec<Vec<Frame>>> = std::sync::OnceLock::new();
             let mut topics = FRAMES.get_or_init(|| frames(300)).clone();
             for (t, seq) in &drops {
                 topics[*t].retain(|f| f.seq() != *seq);
+            }
+            // A stage that dies for good: its topic ends early.
+            if let Some((t, after)) = stops {
+                topics[t].retain(|f| f.seq() < after);
             }
             let mut log = as_logged(&topics, batch);
             for (from, to) in repeats {
@@ -776,14 +828,21 @@ mod tests {
                     log.insert((from % log.len()).max(to % log.len()), f);
                 }
             }
-            let dir = RunDir::new("prop", &log);
+            let at = split.map_or(log.len(), |s| s % (log.len() + 1));
+            let dir = RunDir::segmented("prop", &[&log[..at], &log[at..]]);
             let loaded = loaded(&dir);
-            match stream(&dir.0, replayer(true)).unwrap() {
+            match stream_within(&dir.0, replayer(true), window).unwrap() {
                 Streamed::Done(r) => {
                     proptest::prop_assert!(!unsorted(&log));
+                    proptest::prop_assert_eq!(r.counts.segments, 2);
                     proptest::prop_assert_eq!(r.outcome, loaded);
+                    // At most a window of ticks, three frames each, and the topics' skew in
+                    // the file (a batch, and a tick for each frame dropped or repeated).
+                    let bound = 3 * (window as usize + batch + drops.len() + 2) + 3;
+                    proptest::prop_assert!(r.held_peak <= bound, "held {} > {bound}", r.held_peak);
                 }
-                Streamed::Unsorted => proptest::prop_assert!(unsorted(&log)),
+                // A late sample only if the window is shorter than the log's skew.
+                Streamed::Unsorted => proptest::prop_assert!(unsorted(&log) || window < WINDOW_TICKS),
             }
         }
     }
