@@ -293,6 +293,30 @@ mod tests {
         buf
     }
 
+    /// The frame layout on disk, built by hand: magic, kind, LE length, payload, and the
+    /// CRC-32 of kind, length and payload (so a change of the writer and the reader together
+    /// cannot change the format unseen).
+    #[test]
+    fn a_frame_is_magic_kind_length_payload_and_its_crc() {
+        let c = CommandV2 {
+            duty: [0.25, -0.5],
+            ..Default::default()
+        };
+        let mut buf = Vec::new();
+        write_sample(&mut buf, &c).unwrap();
+        let payload = bytemuck::bytes_of(&c);
+        let len = (payload.len() as u16).to_le_bytes();
+        let mut want = b"TRMS".to_vec();
+        want.push(3);
+        want.extend_from_slice(&len);
+        want.extend_from_slice(payload);
+        let mut checked = vec![3u8];
+        checked.extend_from_slice(&len);
+        checked.extend_from_slice(payload);
+        want.extend_from_slice(&crc32fast::hash(&checked).to_le_bytes());
+        assert_eq!(buf, want);
+    }
+
     fn commands(buf: &[u8]) -> (ReadReport, Vec<u64>) {
         let mut seqs = Vec::new();
         let rep = read_all(buf, |f| {
