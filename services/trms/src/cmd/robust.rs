@@ -47,8 +47,9 @@ pub struct RobustArgs {
     /// Write samples.csv and a histogram of the error indices here.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Print the configuration of sample INDEX (its truth in `[plant]`, the nominal model in
-    /// `[model]`) and run nothing: `trms sim --config` it to see that sample's runs.
+    /// Print the configuration of sample INDEX of this --seed, --spread and --config (its
+    /// truth in `[plant]`, the nominal model in `[model]`) and run nothing: `trms sim
+    /// --config` it (with --controller pid for the PID's side) to see that sample's runs.
     #[arg(long, value_name = "INDEX")]
     sample_config: Option<usize>,
 }
@@ -171,7 +172,7 @@ fn percentiles(mut v: Vec<f64>) -> Percentiles {
 
 pub fn run(a: RobustArgs) -> anyhow::Result<()> {
     let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
-    if a.samples == 0 {
+    if a.samples == 0 && a.sample_config.is_none() {
         bail!("--samples must be at least 1");
     }
     if !(a.spread.is_finite() && (0.0..1.0).contains(&a.spread)) {
