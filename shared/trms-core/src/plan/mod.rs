@@ -46,8 +46,9 @@ pub struct PlanConfig {
     /// reference began (the start, a new segment): a manoeuvre, planned smooth.
     pub duty_rate_weight: Axes<f64>,
     /// The price in a plan begun from the rig's state because it had left the last one (a
-    /// disturbance, a loss of thrust): a recovery may use every rotor at once, e.g. the tail
-    /// rotor's reaction to lift the beam while the main rotor is saturated.
+    /// disturbance, a loss of thrust), until that plan is back within `resync_threshold_rad`
+    /// of the reference: a recovery may use every rotor at once, e.g. the tail rotor's
+    /// reaction to lift the beam while the main rotor is saturated.
     pub recovery_duty_rate_weight: Axes<f64>,
     /// Errors below this are weighted as if this large, rad.
     pub angle_floor_rad: f64,
@@ -358,6 +359,11 @@ impl Planner {
         self.u_next = duty_at(1, self.u_cur, &z);
         self.z = shift(self.u_cur, &z);
         self.block_k = k;
+        // A recovery ends when its plan is back at the reference: what follows is tracking.
+        let r = self.segment.at(k as f64 * self.dt);
+        let back = (self.x[0] - r.h).abs() <= self.resync_threshold_rad
+            && (self.x[1] - r.v).abs() <= self.resync_threshold_rad;
+        self.recovering &= !back;
         self.begin_iteration(k);
     }
 
@@ -619,27 +625,36 @@ mod tests {
         );
     }
 
-    /// `new_plan_s`: a plan takes `new_plan_steps` only while it is new. With 0 s it is the
-    /// one-step plan bit for bit; with 1 s it differs once the first iteration is adopted.
-    #[test]
-    fn new_plan_steps_apply_to_a_new_plan_only() {
-        let shape = Shape::Constant {
+    /// The constant reference of the plan-variant tests: (0.5, 0.2) rad.
+    fn hold() -> Shape {
+        Shape::Constant {
             value_rad: Axes::new(0.5, 0.2),
-        };
-        let seg = |k: u64| shape.segment(k as f64 * 1e-3);
+        }
+    }
+
+    /// A planner with `cfg` started on [`hold`] at tick 0, from pitch -0.4 rad at rest.
+    fn started_on_hold(cfg: &PlanConfig) -> Planner {
         let x0 = RateState {
             angle: Axes::new(0.0, -0.4),
             ..Default::default()
         };
+        let mut p = Planner::new(Model::default(), ActuatorLimits::default(), cfg, 1e-3);
+        p.reset(0, &x0, Axes::splat(0.0), hold().segment(0.0));
+        p
+    }
+
+    /// `new_plan_s`: a plan takes `new_plan_steps` only while it is new. With 0 s it is the
+    /// one-step plan bit for bit; with 1 s it differs once the first iteration is adopted.
+    #[test]
+    fn new_plan_steps_apply_to_a_new_plan_only() {
+        let shape = hold();
+        let seg = |k: u64| shape.segment(k as f64 * 1e-3);
         let planner = |steps: u32, new_s: f64| {
-            let cfg = PlanConfig {
+            started_on_hold(&PlanConfig {
                 new_plan_steps: steps,
                 new_plan_s: new_s,
                 ..PlanConfig::default()
-            };
-            let mut p = Planner::new(Model::default(), ActuatorLimits::default(), &cfg, 1e-3);
-            p.reset(0, &x0, Axes::splat(0.0), seg(0));
-            p
+            })
         };
         let d = Axes::splat(0.0);
         let (mut one, mut never, mut new) = (planner(1, 1.0), planner(2, 0.0), planner(2, 1.0));
@@ -665,38 +680,51 @@ mod tests {
     /// weight alone plan the same until the rig leaves the plan, and differently after.
     #[test]
     fn a_recovery_is_priced_by_the_recovery_weight() {
-        let shape = Shape::Constant {
-            value_rad: Axes::new(0.5, 0.2),
-        };
+        let shape = hold();
         let seg = |k: u64| shape.segment(k as f64 * 1e-3);
-        let x0 = RateState {
-            angle: Axes::new(0.0, -0.4),
-            ..Default::default()
-        };
         let planner = |recovery_h: f64| {
-            let cfg = PlanConfig {
+            started_on_hold(&PlanConfig {
                 duty_rate_weight: Axes::new(128.0, 10.0),
                 recovery_duty_rate_weight: Axes::new(recovery_h, 10.0),
                 ..PlanConfig::default()
-            };
-            let mut p = Planner::new(Model::default(), ActuatorLimits::default(), &cfg, 1e-3);
-            p.reset(0, &x0, Axes::splat(0.0), seg(0));
-            p
+            })
         };
         let d = Axes::splat(0.0);
         let (mut light, mut heavy) = (planner(4.0), planner(128.0));
         for k in 0..1500 {
             assert_eq!(light.sample(k, seg, d), heavy.sample(k, seg, d), "tick {k}");
         }
-        // A push: the rig is 0.2 rad off the plan in yaw.
+        // A push: the rig is 0.2 rad off the plan in yaw, away from the reference.
         let pushed = |p: &Planner| RateState {
-            angle: p.last_angle + Axes::new(0.2, 0.0),
+            angle: p.last_angle - Axes::new(0.2, 0.0),
             ..Default::default()
         };
         let (lp, hp) = (pushed(&light), pushed(&heavy));
         assert!(light.resync_if_left(1500, &lp) && heavy.resync_if_left(1500, &hp));
-        let differ = (1500..3000).any(|k| light.sample(k, seg, d) != heavy.sample(k, seg, d));
+        // The worker plans the recovery as the loop thread does.
+        let mut worker = planner(4.0);
+        for k in 0..1500 {
+            worker.sample(k, seg, d);
+        }
+        worker.solve_on_worker().unwrap();
+        assert!(worker.resync_if_left(1500, &pushed(&worker)));
+        let mut differ = false;
+        let mut ended = None;
+        for k in 1500..8000 {
+            let a = light.sample(k, seg, d);
+            differ |= a != heavy.sample(k, seg, d);
+            assert_eq!(a, worker.sample(k, seg, d), "tick {k}");
+            worker.after_output();
+            if !light.recovering && ended.is_none() {
+                ended = Some((k, light.x[0]));
+            }
+        }
         assert!(differ, "the recovery weight changed nothing");
+        // The recovery ends at a block boundary once its plan is back at the reference (the
+        // plan's yaw is sampled one tick on).
+        let (k, yaw) = ended.expect("the recovery never ended");
+        assert_eq!(k % 100, 0, "ended at tick {k}");
+        assert!((yaw - 0.5).abs() <= 0.04 + 1e-3, "ended at yaw {yaw}");
     }
 
     /// The same plan however the ticks arrive: a gap is stepped through.
