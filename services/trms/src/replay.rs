@@ -10,8 +10,9 @@
 //! commands beside the recorded ones.
 //!
 //! A log is replayed as it is read ([`stream`]): memory stays at the few frames between the
-//! topics' positions in the file, whatever the run's length. Only a log whose seqs fall
-//! somewhere (a restart's overlap) is read into memory and sorted first ([`load`]).
+//! topics' positions in the file (at most [`WINDOW_TICKS`] ticks of them), whatever the run's
+//! length. Only a log whose seqs fall somewhere (a restart's overlap), or with a sample more
+//! than that late, is read into memory and sorted first ([`load`]).
 
 use serde::Serialize;
 use std::collections::VecDeque;
