@@ -16,6 +16,7 @@
 
 use serde::Serialize;
 use std::collections::VecDeque;
+use std::ops::ControlFlow;
 use std::path::Path;
 use trms_contract::binlog::{self, Frame, LogError, ReadReport};
 use trms_contract::run::segment_file;
@@ -145,10 +146,13 @@ fn record(f: Frame) -> Option<Record> {
     }
 }
 
-/// Streams `samples.bin`, `samples.1.bin`, ... of a run directory through `f`, in log order.
-/// No segment at all, or a file that is not a sample log, is an error; damaged frames are
-/// skipped and counted.
-fn read_segments(dir: &Path, mut f: impl FnMut(Frame)) -> anyhow::Result<LogCounts> {
+/// Streams `samples.bin`, `samples.1.bin`, ... of a run directory through `f`, in log order,
+/// until `f` says stop. No segment at all, or a file that is not a sample log, is an error;
+/// damaged frames are skipped and counted.
+fn read_segments(
+    dir: &Path,
+    mut f: impl FnMut(Frame) -> ControlFlow<()>,
+) -> anyhow::Result<LogCounts> {
     use anyhow::Context;
     let mut counts = LogCounts::default();
     for n in 0.. {
@@ -158,13 +162,21 @@ fn read_segments(dir: &Path, mut f: impl FnMut(Frame)) -> anyhow::Result<LogCoun
         }
         let file =
             std::fs::File::open(&p).with_context(|| format!("cannot read {}", p.display()))?;
-        let rep = binlog::read_all(file, &mut f)
-            .map_err(|e: LogError| anyhow::anyhow!("{}: {e}", p.display()))?;
+        let mut stopped = false;
+        let rep = binlog::read_until(file, |fr| {
+            let flow = f(fr);
+            stopped = flow.is_break();
+            flow
+        })
+        .map_err(|e: LogError| anyhow::anyhow!("{}: {e}", p.display()))?;
         counts.segments += 1;
         counts.read.frames += rep.frames;
         counts.read.corrupt += rep.corrupt;
         counts.read.skipped_bytes += rep.skipped_bytes;
         counts.read.truncated_tail_bytes += rep.truncated_tail_bytes;
+        if stopped {
+            break;
+        }
     }
     if counts.segments == 0 {
         anyhow::bail!(
@@ -180,12 +192,15 @@ fn read_segments(dir: &Path, mut f: impl FnMut(Frame)) -> anyhow::Result<LogCoun
 pub fn load(dir: &Path) -> anyhow::Result<Log> {
     let mut log = Log::default();
     let mut foreign = 0;
-    let counts = read_segments(dir, |f| match record(f) {
-        Some(Record::Measurement(m)) => log.meas.push(m),
-        Some(Record::Estimate(e)) => log.est.push(e),
-        Some(Record::Command(c)) => log.cmd.push(c),
-        Some(Record::Foreign) => foreign += 1,
-        None => {}
+    let counts = read_segments(dir, |f| {
+        match record(f) {
+            Some(Record::Measurement(m)) => log.meas.push(m),
+            Some(Record::Estimate(e)) => log.est.push(e),
+            Some(Record::Command(c)) => log.cmd.push(c),
+            Some(Record::Foreign) => foreign += 1,
+            None => {}
+        }
+        ControlFlow::Continue(())
     })?;
     log.counts = LogCounts {
         foreign_commands: foreign,
@@ -234,7 +249,15 @@ fn stream_within(dir: &Path, mut r: Replayer, window: u64) -> anyhow::Result<Str
         window,
         ..Join::default()
     };
-    let counts = read_segments(dir, |f| join.push(f, &mut r))?;
+    // An unsorted log is read no further: it is replayed from memory instead.
+    let counts = read_segments(dir, |f| {
+        join.push(f, &mut r);
+        if join.unsorted {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    })?;
     if join.unsorted {
         return Ok(Streamed::Unsorted);
     }

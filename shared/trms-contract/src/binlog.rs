@@ -12,6 +12,7 @@
 use crate::samples::{CommandV2, EstimateV2, MeasurementV1, Sample};
 use crate::topic::Topic;
 use std::io::{self, Read, Write};
+use std::ops::ControlFlow;
 use thiserror::Error;
 
 pub const FILE_MAGIC: [u8; 8] = *b"TRMSLOG\n";
@@ -134,7 +135,18 @@ pub enum LogError {
 }
 
 /// Streams through a log, calling `f` for every whole, valid frame.
-pub fn read_all(mut r: impl Read, mut f: impl FnMut(Frame)) -> Result<ReadReport, LogError> {
+pub fn read_all(r: impl Read, mut f: impl FnMut(Frame)) -> Result<ReadReport, LogError> {
+    read_until(r, |fr| {
+        f(fr);
+        ControlFlow::Continue(())
+    })
+}
+
+/// [`read_all`] that stops where `f` says so (the report then counts what was read).
+pub fn read_until(
+    mut r: impl Read,
+    mut f: impl FnMut(Frame) -> ControlFlow<()>,
+) -> Result<ReadReport, LogError> {
     let mut header = [0u8; HEADER_LEN];
     let n = read_full(&mut r, &mut header)?;
     if n < HEADER_LEN || header[..8] != FILE_MAGIC {
@@ -185,8 +197,11 @@ pub fn read_all(mut r: impl Read, mut f: impl FnMut(Frame)) -> Result<ReadReport
                     Frame::Estimate(_) => rep.estimates += 1,
                     Frame::Command(_) => rep.commands += 1,
                 }
-                f(fr);
+                let flow = f(fr);
                 buf.consume(total);
+                if flow.is_break() {
+                    return Ok(rep);
+                }
             }
             None => {
                 // Skip the magic only: the length may be the damaged part.
@@ -291,6 +306,24 @@ mod tests {
             .unwrap();
         }
         buf
+    }
+
+    /// A reader told to stop reads no further, and its report counts what it read.
+    #[test]
+    fn read_until_stops_where_told() {
+        let buf = log(10);
+        let mut seen = 0;
+        let rep = read_until(buf.as_slice(), |_| {
+            seen += 1;
+            if seen == 3 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
+        .unwrap();
+        assert_eq!((seen, rep.frames), (3, 3));
+        assert_eq!(read_all(buf.as_slice(), |_| {}).unwrap().frames, 20);
     }
 
     /// The frame layout on disk, built by hand: magic, kind, LE length, payload, and the

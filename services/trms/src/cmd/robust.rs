@@ -38,7 +38,7 @@ pub struct RobustArgs {
     /// Control law: smdo-smc, pid or smc.
     #[arg(long, default_value = "smdo-smc")]
     controller: String,
-    /// Configuration (its [plant] is the nominal set the controller's model keeps).
+    /// Configuration (its `[plant]` is the nominal set the controller's model keeps).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Print the summary as JSON on stdout.
