@@ -377,12 +377,39 @@ fn restrict_node_counter(prefix: &str) {
 }
 
 /// Removes what dead nodes of this configuration left behind (shared memory, node and service
-/// files), waiting up to `timeout` for their locks. Returns how many nodes were cleaned.
+/// files), waiting up to `timeout` for their locks. Returns how many nodes were cleaned. Only
+/// once every process of the stack has exited (see [`remove_unfinished_segments`]).
 pub fn cleanup_dead_nodes(cfg: &iceoryx2::config::Config, timeout: Duration) -> usize {
+    remove_unfinished_segments(&cfg.global.prefix.to_string());
     match node(cfg, "cleanup") {
         Ok(n) => n.blocking_cleanup_dead_nodes(timeout).cleanups as usize,
         Err(_) => 0,
     }
+}
+
+/// Removes the shared-memory segments with this prefix that were never finished: what a
+/// process killed while it created a service leaves, a segment of size zero or one its creator
+/// never made readable. iceoryx2 0.10 waits for such a segment to be finished before it can
+/// clean the dead node up, and for one of size zero it waits forever (its
+/// `posix_shared_memory` open has no timeout there): a plant that died at start-up once left
+/// `trms run` waiting in its cleanup for good. Only for after every process of the stack has
+/// exited, when no creator is left to finish one. Returns how many were removed.
+fn remove_unfinished_segments(prefix: &str) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    if prefix.is_empty() {
+        return 0;
+    }
+    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    rd.flatten()
+        .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
+        .filter(|f| {
+            f.metadata()
+                .is_ok_and(|m| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
+        })
+        .filter(|f| std::fs::remove_file(f.path()).is_ok())
+        .count()
 }
 
 /// After every process of a run has exited: removes whatever still carries the run's unique
@@ -427,4 +454,36 @@ pub fn remove_leftovers(cfg: &iceoryx2::config::Config) -> usize {
         }
     }
     removed
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    /// Segments left half-made (size zero, or never made readable) go; finished ones, and
+    /// those of other prefixes, stay.
+    #[test]
+    fn unfinished_segments_are_removed_and_finished_ones_kept() {
+        let prefix = format!("trmsunfinished{}_", std::process::id());
+        let make = |name: &str, len: usize, mode: u32| {
+            let p = std::path::Path::new("/dev/shm").join(format!("{prefix}{name}"));
+            std::fs::write(&p, vec![0u8; len]).unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            p
+        };
+        let empty_write_only = make("a.dynamic", 0, 0o200);
+        let empty_readable = make("b.dynamic", 0, 0o600);
+        let sized_write_only = make("c.event_mgmt", 100, 0o200);
+        let finished = make("d.dynamic", 64, 0o600);
+        let other = std::path::Path::new("/dev/shm").join(format!("x{prefix}e.dynamic"));
+        std::fs::write(&other, b"").unwrap();
+        assert_eq!(super::remove_unfinished_segments(&prefix), 3);
+        for p in [&empty_write_only, &empty_readable, &sized_write_only] {
+            assert!(!p.exists(), "{} left", p.display());
+        }
+        assert!(finished.exists() && other.exists());
+        let _ = std::fs::remove_file(&finished);
+        let _ = std::fs::remove_file(&other);
+        assert_eq!(super::remove_unfinished_segments(""), 0);
+    }
 }
