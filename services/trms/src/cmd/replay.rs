@@ -48,7 +48,8 @@ struct Report {
     controller: String,
     segments: u32,
     /// Replayed as read, front to back; false: a topic's seqs fall somewhere in the log (a
-    /// restart's overlap), so it was read into memory and sorted first.
+    /// restart's overlap), or a sample came more than `replay::WINDOW_TICKS` ticks late, so
+    /// it was read into memory and sorted first.
     streamed: bool,
     /// The most frames held at once while streaming (waiting for their tick's other topics).
     held_frames_peak: Option<usize>,
