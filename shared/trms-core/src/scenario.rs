@@ -39,12 +39,6 @@ pub enum ScenarioName {
     TrainLoe,
 }
 
-/// The `--scenario` help of every binary (clap's help must be a constant; a test keeps it
-/// complete).
-pub const SCENARIO_HELP: &str = "Scenario: square, sine, stabilize, stabilize-loe, \
-     stabilize-loe-50, exp-sine, exp-load, steps, sine-fast, train-square, train-sine, \
-     train-steps, train-loe";
-
 /// Seeds of the random step sequences: the held-out one and the tuner's.
 pub const HELD_OUT_STEPS_SEED: u64 = 2024;
 pub const TRAIN_STEPS_SEED: u64 = 11;
@@ -292,13 +286,24 @@ mod tests {
         }
     }
 
+    /// The command line's names (clap's) are the names the summaries, logs and `FromStr`
+    /// use, for every scenario and law.
+    #[cfg(feature = "cli")]
     #[test]
-    fn the_help_names_every_scenario() {
-        let listed: Vec<&str> = SCENARIO_HELP
-            .trim_start_matches("Scenario: ")
-            .split(", ")
-            .collect();
-        let all: Vec<&str> = ScenarioName::ALL.iter().map(|n| n.name()).collect();
-        assert_eq!(listed, all);
+    fn command_line_names_are_the_names() {
+        use clap::ValueEnum;
+        for n in ScenarioName::ALL {
+            let v = n.to_possible_value().expect("a named scenario");
+            assert_eq!(v.get_name(), n.name());
+            assert_eq!(n.name().parse::<ScenarioName>(), Ok(n));
+        }
+        for l in crate::control::LawKind::ALL {
+            let v = l.to_possible_value().expect("a named law");
+            assert_eq!(v.get_name(), l.name());
+        }
+        assert_eq!(
+            ScenarioName::value_variants().len(),
+            ScenarioName::ALL.len()
+        );
     }
 }

@@ -17,11 +17,12 @@ use trms_core::Axes;
 
 #[derive(Args)]
 pub struct SimArgs {
-    #[arg(long, required_unless_present = "open_loop", help = trms_core::scenario::SCENARIO_HELP)]
-    scenario: Option<String>,
-    /// Control law: smdo-smc, pid or smc.
-    #[arg(long, default_value = "smdo-smc")]
-    controller: String,
+    /// Scenario (spec section 3, plus the held-out and training cases).
+    #[arg(long, value_enum, required_unless_present = "open_loop")]
+    scenario: Option<ScenarioName>,
+    /// Control law.
+    #[arg(long, value_enum, default_value_t)]
+    controller: LawKind,
     /// Configuration file (TOML); defaults are built in (`trms config` prints them).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -58,13 +59,10 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
     if a.ideal {
         cfg.sensor.ideal = true;
     }
-    let name: ScenarioName = a
-        .scenario
-        .as_deref()
-        .unwrap_or_default()
-        .parse()
-        .map_err(anyhow::Error::msg)?;
-    let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
+    let Some(name) = a.scenario else {
+        bail!("--scenario is needed without --open-loop")
+    };
+    let law = a.controller;
     let (summary, rows) = simulate(
         &cfg,
         name,

@@ -26,9 +26,9 @@ use trms_core::scenario::ScenarioName;
 
 #[derive(Args)]
 pub struct TuneArgs {
-    /// Control law to tune: smdo-smc, pid or smc.
-    #[arg(long, default_value = "smdo-smc")]
-    controller: String,
+    /// Control law to tune.
+    #[arg(long, value_enum, default_value_t)]
+    controller: LawKind,
     /// Starting configuration (TOML); its other sections are kept.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -200,7 +200,7 @@ fn round3(x: f64) -> f64 {
 }
 
 pub fn run(a: TuneArgs) -> anyhow::Result<()> {
-    let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
+    let law = a.controller;
     if a.weights.len() != 2 || a.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
         bail!("--weights needs 2 non-negative numbers (yaw, pitch)");
     }
