@@ -171,11 +171,11 @@ fn bad_input_is_one_clear_line() {
     let dir = Scratch::new("badinput");
     assert_clean_failure(
         &trms(&["sim", "--scenario", "nope"]),
-        "unknown scenario `nope`",
+        "invalid value 'nope' for '--scenario <SCENARIO>'; [possible values: square, sine,",
     );
     assert_clean_failure(
         &trms(&["sim", "--scenario", "square", "--controller", "lqr"]),
-        "unknown controller `lqr`",
+        "[possible values: smdo-smc, pid, smc]",
     );
     assert_clean_failure(
         &trms(&[
@@ -321,6 +321,15 @@ fn a_robust_sample_reproduces_with_sim() {
         "--json",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // --out keeps the summary --json prints (all but its own wall time).
+    let printed: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let kept: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let without_wall = |mut v: serde_json::Value| {
+        v.as_object_mut().unwrap().remove("wall_time_s");
+        v
+    };
+    assert_eq!(without_wall(printed), without_wall(kept));
     let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
     let headers = rd.headers().unwrap().clone();
     let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
@@ -352,4 +361,24 @@ fn a_robust_sample_reproduces_with_sim() {
             "{name}: sim {got}, robust {want}"
         );
     }
+}
+
+/// `--model truth` gives the controller each sample's truth: the same truth as the mismatch
+/// run's sample, now also in `[model]`.
+#[test]
+fn robust_model_truth_gives_the_controller_the_truth() {
+    let parse = |args: &[&str]| {
+        let o = trms(args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        trms_core::config::Config::from_toml_str(&stdout(&o)).unwrap()
+    };
+    let mismatch = parse(&["robust", "--sample-config", "2"]);
+    let truth = parse(&["robust", "--sample-config", "2", "--model", "truth"]);
+    assert_eq!(truth.plant, mismatch.plant);
+    assert_eq!(truth.controller_params(), truth.plant);
+    assert_ne!(mismatch.controller_params(), mismatch.plant);
+    assert_clean_failure(
+        &trms(&["robust", "--model", "exact"]),
+        "[possible values: nominal, truth]",
+    );
 }

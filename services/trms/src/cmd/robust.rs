@@ -7,7 +7,9 @@
 //! and runs the square and sine scenarios with the chosen controller and with the PID.
 //! "Bounded": |pitch| <= 1.2 rad and |yaw| <= 3.0 rad throughout (the rig's stops are near
 //! there; the model has none) and no NaN. "Beats PID": a lower H + V error index than the
-//! PID on both scenarios, on the same sample. Runs are spread over the cores.
+//! PID on both scenarios, on the same sample. Runs are spread over the cores. `--model truth`
+//! gives each sample's controller that sample's truth instead: the same runs without the
+//! mismatch, which separates what the mismatch costs from what the truth itself forbids.
 
 use super::sim::simulate;
 use super::{load_config, par_map};
@@ -35,23 +37,38 @@ pub struct RobustArgs {
     /// Seed of the samples.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Control law: smdo-smc, pid or smc.
-    #[arg(long, default_value = "smdo-smc")]
-    controller: String,
+    /// Control law.
+    #[arg(long, value_enum, default_value_t)]
+    controller: LawKind,
     /// Configuration (its `[plant]` is the nominal set the controller's model keeps).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
-    /// Write samples.csv and a histogram of the error indices here.
+    /// Write summary.json (what --json prints), samples.csv and a histogram of the error
+    /// indices here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// What the controller's `[model]` believes: the nominal parameters (the mismatch run),
+    /// or each sample's truth (no mismatch: what that truth allows this law at best, from
+    /// the scenarios' start).
+    #[arg(long, value_enum, default_value_t)]
+    model: Belief,
     /// Print the configuration of sample INDEX of this --seed, --spread and --config (its
     /// truth in `[plant]`, the nominal model in `[model]`) and run nothing: `trms sim
     /// --config` it (with --controller pid for the PID's side) to see that sample's runs.
     #[arg(long, value_name = "INDEX")]
     sample_config: Option<usize>,
+}
+
+/// What the controller's model is set to in each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Belief {
+    #[default]
+    Nominal,
+    Truth,
 }
 
 /// The bounds of "bounded", rad.
@@ -123,6 +140,7 @@ struct Report {
     spread: f64,
     seed: u64,
     controller: &'static str,
+    model: Belief,
     bounded_fraction: f64,
     beats_pid_fraction: f64,
     error_index: ErrorIndex,
@@ -171,7 +189,7 @@ fn percentiles(mut v: Vec<f64>) -> Percentiles {
 }
 
 pub fn run(a: RobustArgs) -> anyhow::Result<()> {
-    let law: LawKind = a.controller.parse().map_err(anyhow::Error::msg)?;
+    let law = a.controller;
     if a.samples == 0 && a.sample_config.is_none() {
         bail!("--samples must be at least 1");
     }
@@ -183,9 +201,13 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
     let nominal = base.controller_params();
     let sample = |i: usize| {
         let (truth, factors) = perturbed(&nominal, a.seed, i, a.spread);
+        let belief = match a.model {
+            Belief::Nominal => nominal,
+            Belief::Truth => truth,
+        };
         let cfg = Config {
             plant: truth,
-            model: ParamsOverride::all(&nominal),
+            model: ParamsOverride::all(&belief),
             ..base
         };
         (i, cfg, factors)
@@ -234,6 +256,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
         spread: a.spread,
         seed: a.seed,
         controller: law.name(),
+        model: a.model,
         bounded_fraction: samples.iter().filter(|s| s.bounded).count() as f64 / n,
         beats_pid_fraction: samples.iter().filter(|s| s.beats_pid).count() as f64 / n,
         error_index: ErrorIndex {
@@ -255,11 +278,15 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
 
 fn print_human(r: &Report) {
     println!(
-        "{} samples, parameters +-{:.0} % (seed {}), {}: bounded {:.1} %, beats PID {:.1} % ({:.1} s)",
+        "{} samples, parameters +-{:.0} % (seed {}), {}, model {}: bounded {:.1} %, beats PID {:.1} % ({:.1} s)",
         r.samples,
         r.spread * 100.0,
         r.seed,
         r.controller,
+        match r.model {
+            Belief::Nominal => "nominal",
+            Belief::Truth => "= truth",
+        },
         r.bounded_fraction * 100.0,
         r.beats_pid_fraction * 100.0,
         r.wall_time_s
@@ -288,6 +315,9 @@ fn write_out(
     report: &Report,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = dir.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(report)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     let path = dir.join("samples.csv");
     let mut w = csv::Writer::from_path(&path)
         .with_context(|| format!("cannot write {}", path.display()))?;
@@ -317,10 +347,15 @@ fn write_out(
     plot::histogram(
         &dir.join("error-index-hist.png"),
         &format!(
-            "{} samples, parameters +-{:.0} %: H + V error index ({})",
+            "{} samples, parameters +-{:.0} %: H + V error index ({}{})",
             report.samples,
             report.spread * 100.0,
-            report.controller
+            report.controller,
+            if report.model == Belief::Truth {
+                ", model = truth"
+            } else {
+                ""
+            }
         ),
         &[
             (
