@@ -326,6 +326,8 @@ fn wait_readable(l: &Listener<S>, timeout: Duration) {
 /// root path: never the global singleton).
 pub fn node(cfg: &iceoryx2::config::Config, name: &str) -> Result<Node<S>, TransportError> {
     let nname: NodeName = name.try_into().map_err(|x| e("node name", name, x))?;
+    // A node's creation cleans up dead nodes, which opens their services' segments.
+    remove_unfinished_segments(&cfg.global.prefix.to_string(), ABANDONED_AFTER);
     NodeBuilder::new()
         .name(&nname)
         .config(cfg)
@@ -380,35 +382,55 @@ fn restrict_node_counter(prefix: &str) {
 /// files), waiting up to `timeout` for their locks. Returns how many nodes were cleaned. Only
 /// once every process of the stack has exited (see [`remove_unfinished_segments`]).
 pub fn cleanup_dead_nodes(cfg: &iceoryx2::config::Config, timeout: Duration) -> usize {
-    remove_unfinished_segments(&cfg.global.prefix.to_string());
+    remove_unfinished_segments(&cfg.global.prefix.to_string(), Duration::ZERO);
     match node(cfg, "cleanup") {
         Ok(n) => n.blocking_cleanup_dead_nodes(timeout).cleanups as usize,
         Err(_) => 0,
     }
 }
 
-/// Removes the shared-memory segments with this prefix that were never finished: what a
-/// process killed while it created a service leaves, a segment of size zero or one its creator
-/// never made readable. iceoryx2 0.10 waits for such a segment to be finished before it can
-/// clean the dead node up, and for one of size zero it waits forever (its
-/// `posix_shared_memory` open has no timeout there): a plant that died at start-up once left
-/// `trms run` waiting in its cleanup for good. Only for after every process of the stack has
+/// How long a segment may stay unfinished before a starting process takes it for abandoned.
+/// Its creator sizes it and makes it readable within a few system calls of creating it, so
+/// only a creator that died in between leaves one unfinished for this long.
+pub const ABANDONED_AFTER: Duration = Duration::from_secs(1);
+
+/// Removes the shared-memory segments with this prefix that were never finished and have not
+/// changed for `settle`: what a process killed while it created a service leaves, a segment of
+/// size zero or one its creator never made readable. iceoryx2 0.10 waits for such a segment
+/// to be finished, and for one of size zero it waits forever (its `posix_shared_memory` open
+/// has no timeout there): a plant that died at start-up once left `trms run` waiting in its
+/// cleanup for good, and a service restarted after such a death hung opening its ports
+/// (`tests/abandoned.rs`). A young unfinished segment is given until it is `settle` old (one
+/// wait of `settle`, only then). `settle` zero: for after every process of the stack has
 /// exited, when no creator is left to finish one. Returns how many were removed.
-fn remove_unfinished_segments(prefix: &str) -> usize {
-    use std::os::unix::fs::PermissionsExt;
+fn remove_unfinished_segments(prefix: &str, settle: Duration) -> usize {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
     if prefix.is_empty() {
         return 0;
     }
-    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
-        return 0;
+    // Unfinished segments and how long since they last changed (sized, written, chmod-ed).
+    let unfinished = || {
+        let now = std::time::SystemTime::now();
+        std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
+            .filter_map(|f| Some((f.path(), f.metadata().ok()?)))
+            .filter(|(_, m)| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
+            .map(move |(p, m)| {
+                let ctime = std::time::UNIX_EPOCH
+                    + Duration::new(m.ctime().max(0) as u64, m.ctime_nsec().max(0) as u32);
+                let changed = m.modified().map_or(ctime, |t| t.max(ctime));
+                (p, now.duration_since(changed).unwrap_or_default())
+            })
     };
-    rd.flatten()
-        .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
-        .filter(|f| {
-            f.metadata()
-                .is_ok_and(|m| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
-        })
-        .filter(|f| std::fs::remove_file(f.path()).is_ok())
+    if unfinished().any(|(_, age)| age < settle) {
+        std::thread::sleep(settle);
+    }
+    unfinished()
+        .filter(|(_, age)| *age >= settle)
+        .filter(|(p, _)| std::fs::remove_file(p).is_ok())
         .count()
 }
 
@@ -459,6 +481,7 @@ pub fn remove_leftovers(cfg: &iceoryx2::config::Config) -> usize {
 #[cfg(test)]
 mod tests {
     use std::os::unix::fs::PermissionsExt;
+    use std::time::Duration;
 
     /// Segments left half-made (size zero, or never made readable) go; finished ones, and
     /// those of other prefixes, stay.
@@ -477,13 +500,19 @@ mod tests {
         let finished = make("d.dynamic", 64, 0o600);
         let other = std::path::Path::new("/dev/shm").join(format!("x{prefix}e.dynamic"));
         std::fs::write(&other, b"").unwrap();
-        assert_eq!(super::remove_unfinished_segments(&prefix), 3);
+        // Young ones are given time to be finished; these stay unfinished.
+        let t0 = std::time::Instant::now();
+        assert_eq!(
+            super::remove_unfinished_segments(&prefix, Duration::from_millis(1100)),
+            3
+        );
+        assert!(t0.elapsed() >= Duration::from_millis(1100));
         for p in [&empty_write_only, &empty_readable, &sized_write_only] {
             assert!(!p.exists(), "{} left", p.display());
         }
         assert!(finished.exists() && other.exists());
         let _ = std::fs::remove_file(&finished);
         let _ = std::fs::remove_file(&other);
-        assert_eq!(super::remove_unfinished_segments(""), 0);
+        assert_eq!(super::remove_unfinished_segments("", Duration::ZERO), 0);
     }
 }
