@@ -222,10 +222,13 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
     for (i, c, _) in &configs {
         c.validate().with_context(|| format!("sample {i}"))?;
     }
-    // Two runs per job (law, PID) so both cores stay busy.
+    // Two runs per job (law, PID) so both cores stay busy. The bar is drawn on a terminal
+    // only (stderr), never into --json.
+    let bar = indicatif::ProgressBar::new(configs.len() as u64);
     let results = par_map(&configs, |(i, cfg, _)| -> anyhow::Result<Sample> {
         let (ours, bounded) = run_pair(cfg, law)?;
         let (pid, _) = run_pair(cfg, LawKind::Pid)?;
+        bar.inc(1);
         let sum = |x: &[f64; 4], j: usize| x[2 * j] + x[2 * j + 1];
         Ok(Sample {
             index: *i,
@@ -235,6 +238,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
             beats_pid: (0..2).all(|j| sum(&ours, j) < sum(&pid, j)),
         })
     });
+    bar.finish_and_clear();
     let samples: Vec<Sample> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let (nominal_run, _) = run_pair(&base, law)?;
     let n = samples.len() as f64;
