@@ -50,7 +50,8 @@ enum Command {
     Tables(cmd::tables::TablesArgs),
     /// Tune a controller's gains on the training cases (coordinate search, then evolution).
     Tune(cmd::tune::TuneArgs),
-    /// Monte-Carlo over the truth's physical parameters, the controller's model nominal.
+    /// Monte-Carlo over the truth's physical parameters, the controller's model nominal (or
+    /// each sample's truth, to see what the mismatch costs).
     Robust(cmd::robust::RobustArgs),
     /// Calibrate a DAQ board wired to the rig (comedi): check the channel map, zero the angles.
     Rig(cmd::rig::RigArgs),

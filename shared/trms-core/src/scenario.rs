@@ -18,24 +18,33 @@ use rand_chacha::ChaCha8Rng;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum ScenarioName {
+    /// The paper's square wave: 0.025 Hz, yaw 0.5 / pitch 0.2 rad, from pitch -0.5 at rest.
     Square,
+    /// The paper's sine: 0.025 Hz, yaw 0.5 / pitch 0.2 rad, from pitch -0.5 at rest.
     Sine,
+    /// Hold level from yaw 0.5, pitch -0.5, no fault (the background of fault injection).
     Stabilize,
+    /// Hold level; the main rotor loses 20 % of its thrust at 20 s.
     StabilizeLoe,
+    /// Hold level; the main rotor loses 50 % of its thrust from 20 to 35 s.
     #[cfg_attr(feature = "cli", value(name = "stabilize-loe-50"))]
     StabilizeLoe50,
+    /// The paper's rig experiment (section 6): sine 0.05 Hz, yaw 1.57 / pitch 0.35 rad, from rest.
     ExpSine,
+    /// The paper's rig experiment with a load: hold level from rest, -0.01 N m on pitch from 25 s.
     ExpLoad,
     /// Held out from tuning: a random sequence of steps of mixed sizes (seed 2024).
     Steps,
     /// Held out from tuning: the paper's sine at another frequency (0.04 Hz).
     SineFast,
-    /// The tuner's own cases, never reported as results: a square wave of other amplitudes
-    /// and period, a sine of other amplitudes and frequency, other random steps (seed 11),
-    /// and a 20 % loss at another time and set-point.
+    // The tuner's own cases, never reported as results.
+    /// The tuner's: a square wave of other amplitudes and period.
     TrainSquare,
+    /// The tuner's: a sine of other amplitudes and frequency.
     TrainSine,
+    /// The tuner's: other random steps (seed 11).
     TrainSteps,
+    /// The tuner's: a 20 % loss at another time and set-point.
     TrainLoe,
 }
 
@@ -300,10 +309,15 @@ mod tests {
         for l in crate::control::LawKind::ALL {
             let v = l.to_possible_value().expect("a named law");
             assert_eq!(v.get_name(), l.name());
+            assert_eq!(l.name().parse::<crate::control::LawKind>().ok(), Some(l));
         }
         assert_eq!(
             ScenarioName::value_variants().len(),
             ScenarioName::ALL.len()
+        );
+        assert_eq!(
+            crate::control::LawKind::value_variants().len(),
+            crate::control::LawKind::ALL.len()
         );
     }
 }

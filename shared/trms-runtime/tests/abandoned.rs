@@ -3,12 +3,14 @@
 //! not hang in the node creation's clean-up of its dead predecessor, and must work again.
 //!
 //! The dying service is this test binary run again as a child (the environment variable
-//! names the prefix): it opens the plant's ports and aborts, leaving its node dead. The
-//! segment its death "interrupted" is then made as iceoryx2 would have left it half-made.
+//! names the prefix): it opens the plant's ports and is killed (SIGKILL), leaving its node
+//! dead. The segment its death "interrupted" is then made as iceoryx2 would have left it
+//! half-made.
 
 use std::os::unix::fs::PermissionsExt;
-use std::process::Command;
-use std::time::{Duration, SystemTime};
+use std::os::unix::process::ExitStatusExt;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 use trms_contract::samples::MeasurementV1;
 use trms_contract::stack::{StackConfig, Transport};
 use trms_contract::topic::ServiceId;
@@ -34,15 +36,45 @@ impl Drop for Clean {
     }
 }
 
-/// In the child only: open the plant's ports, then die without any clean-up.
+/// The child's part (run by the tests below, never on its own): open the plant's ports,
+/// then be killed without any clean-up.
 #[test]
+#[ignore = "the dying child of the restart tests"]
 fn child_dies_holding_its_ports() {
-    let Ok(prefix) = std::env::var(CHILD) else {
-        return;
-    };
+    let prefix = std::env::var(CHILD).expect("run by the restart tests only");
     let ports = Ports::open(&config(&prefix), Endpoint::Service(ServiceId::Plant)).unwrap();
     let _tx = ports.publisher::<MeasurementV1>().unwrap();
-    std::process::abort();
+    nix::sys::signal::raise(nix::sys::signal::Signal::SIGKILL).unwrap();
+}
+
+/// Runs the child and checks it was killed as planned (within 30 s, else it is killed here).
+fn run_dying_child(prefix: &str) {
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--ignored", "--exact", "child_dies_holding_its_ports"])
+        .env(CHILD, prefix)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the child did not die within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(
+        status.signal(),
+        Some(9),
+        "the child was to be killed: {err}"
+    );
 }
 
 /// The service's segments in /dev/shm that end in `.dynamic` (its dynamic configs).
@@ -69,39 +101,32 @@ fn a_restart_after_a_death_before_making_readable_neither_hangs_nor_fails() {
 }
 
 /// `never_sized`: the plant died between creating the segment and sizing it (without the
-/// removal of abandoned segments at node creation, the restart hangs here for good); else
-/// between sizing and making it readable (iceoryx2 keeps a segment write-only until it is
-/// initialised; its own timeout covers that case, which is checked here to stay so).
+/// removal of abandoned segments, the restart hangs here for good); else between sizing and
+/// making it readable (iceoryx2 keeps a segment write-only until it has initialised it; its
+/// dead-node clean-up copes with that case even without the removal, checked to stay so).
 fn restart_after_death_mid_creation(never_sized: bool) {
     let prefix = format!("trmsab{}{}_", std::process::id(), u8::from(never_sized));
     let cfg = config(&prefix);
     let _clean = Clean(cfg.clone());
-    let cfg_for_thread = cfg.clone();
-    let st = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_dies_holding_its_ports", "--nocapture"])
-        .env(CHILD, &prefix)
-        .output()
-        .unwrap();
-    assert!(!st.status.success(), "the child was to abort");
+    run_dying_child(&prefix);
     let segs = dynamic_segments(&prefix);
     assert!(!segs.is_empty(), "the dead plant left no dynamic config");
-    // As if the plant had died while it created the segment, a while ago.
-    let f = std::fs::OpenOptions::new()
-        .write(true)
-        .open(&segs[0])
-        .unwrap();
+    // As if the plant had died while it created the segment.
     if never_sized {
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&segs[0])
+            .unwrap();
         f.set_len(0).unwrap();
     }
-    f.set_modified(SystemTime::now() - Duration::from_secs(60))
-        .unwrap();
     std::fs::set_permissions(&segs[0], std::fs::Permissions::from_mode(0o200)).unwrap();
 
     // The restart, on a thread so that a hang is a failure, not a stuck test (iceoryx2's
     // ports stay on the thread that made them).
     let (report, rx) = std::sync::mpsc::channel::<Result<&str, String>>();
-    std::thread::spawn(move || {
-        let cfg = cfg_for_thread;
+    let restart_cfg = cfg.clone();
+    let restart = std::thread::spawn(move || {
+        let cfg = restart_cfg;
         let opened = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant))
             .and_then(|p| p.publisher::<MeasurementV1>().map(|tx| (p, tx)));
         let (_plant, mut tx) = match opened {
@@ -127,4 +152,6 @@ fn restart_after_death_mid_creation(never_sized: bool) {
         Ok("opened")
     );
     assert_eq!(next().expect("the restarted plant hung"), Ok("received"));
+    // Its ports are gone before the clean-up looks.
+    restart.join().unwrap().unwrap();
 }

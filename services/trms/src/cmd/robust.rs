@@ -1,5 +1,5 @@
 //! `trms robust`: Monte-Carlo over the truth's physical parameters with the controller's
-//! model held at the nominal set.
+//! model held at the nominal set (or set to each sample's truth).
 //!
 //! Each sample multiplies the plant's masses, lengths, rotor time constants, frictions and the
 //! thrust-map scale `kbal` by independent factors uniform in `[1 - spread, 1 + spread]`
@@ -8,8 +8,9 @@
 //! "Bounded": |pitch| <= 1.2 rad and |yaw| <= 3.0 rad throughout (the rig's stops are near
 //! there; the model has none) and no NaN. "Beats PID": a lower H + V error index than the
 //! PID on both scenarios, on the same sample. Runs are spread over the cores. `--model truth`
-//! gives each sample's controller that sample's truth instead: the same runs without the
-//! mismatch, which separates what the mismatch costs from what the truth itself forbids.
+//! sets `[model]` to each sample's truth instead, for both laws (the PID's gravity
+//! feed-forward uses it too) and the observer: the same truths without the mismatch, which
+//! separates what the mismatch costs from what the law cannot do from the scenarios' start.
 
 use super::sim::simulate;
 use super::{load_config, par_map};
@@ -50,13 +51,12 @@ pub struct RobustArgs {
     /// indices here.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// What the controller's `[model]` believes: the nominal parameters (the mismatch run),
-    /// or each sample's truth (no mismatch: what that truth allows this law at best, from
-    /// the scenarios' start).
+    /// What `[model]` (the observer's and both laws' belief) is: the nominal parameters (the
+    /// mismatch run), or each sample's truth (the same truths without the mismatch).
     #[arg(long, value_enum, default_value_t)]
     model: Belief,
     /// Print the configuration of sample INDEX of this --seed, --spread and --config (its
-    /// truth in `[plant]`, the nominal model in `[model]`) and run nothing: `trms sim
+    /// truth in `[plant]`, the --model's belief in `[model]`) and run nothing: `trms sim
     /// --config` it (with --controller pid for the PID's side) to see that sample's runs.
     #[arg(long, value_name = "INDEX")]
     sample_config: Option<usize>,

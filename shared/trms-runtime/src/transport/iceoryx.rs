@@ -106,6 +106,8 @@ impl Ice {
             .try_into()
             .map_err(|x| e("service name", &name, x))?;
         let q = Qos::of::<T>(cfg);
+        // A service opened after this node was made may have been left half-made since.
+        remove_abandoned_segments(self.node.config());
         let ps = self
             .node
             .service_builder(&sname)
@@ -327,7 +329,7 @@ fn wait_readable(l: &Listener<S>, timeout: Duration) {
 pub fn node(cfg: &iceoryx2::config::Config, name: &str) -> Result<Node<S>, TransportError> {
     let nname: NodeName = name.try_into().map_err(|x| e("node name", name, x))?;
     // A node's creation cleans up dead nodes, which opens their services' segments.
-    remove_unfinished_segments(&cfg.global.prefix.to_string(), ABANDONED_AFTER);
+    remove_abandoned_segments(cfg);
     NodeBuilder::new()
         .name(&nname)
         .config(cfg)
@@ -389,48 +391,76 @@ pub fn cleanup_dead_nodes(cfg: &iceoryx2::config::Config, timeout: Duration) -> 
     }
 }
 
-/// How long a segment may stay unfinished before a starting process takes it for abandoned.
-/// Its creator sizes it and makes it readable within a few system calls of creating it, so
-/// only a creator that died in between leaves one unfinished for this long.
+/// The shortest time a segment must stay unfinished, unchanged, before a starting process
+/// takes it for abandoned (iceoryx2's own `creation_timeout`, after which it reports a
+/// segment as hanging in creation, when that is longer). A creator sizes a segment and makes
+/// it readable within a few system calls of creating it.
 pub const ABANDONED_AFTER: Duration = Duration::from_secs(1);
 
-/// Removes the shared-memory segments with this prefix that were never finished and have not
-/// changed for `settle`: what a process killed while it created a service leaves, a segment of
-/// size zero or one its creator never made readable. iceoryx2 0.10 waits for such a segment
-/// to be finished, and for one of size zero it waits forever (its `posix_shared_memory` open
-/// has no timeout there): a plant that died at start-up once left `trms run` waiting in its
-/// cleanup for good, and a service restarted after such a death hung opening its ports
-/// (`tests/abandoned.rs`). A young unfinished segment is given until it is `settle` old (one
-/// wait of `settle`, only then). `settle` zero: for after every process of the stack has
-/// exited, when no creator is left to finish one. Returns how many were removed.
-fn remove_unfinished_segments(prefix: &str, settle: Duration) -> usize {
+/// Before this process creates iceoryx2 resources of the stack (its node, a service):
+/// removes the stack's segments that a process died creating (see
+/// [`remove_unfinished_segments`]).
+fn remove_abandoned_segments(cfg: &iceoryx2::config::Config) -> usize {
+    let settle = cfg.global.creation_timeout.max(ABANDONED_AFTER);
+    remove_unfinished_segments(&cfg.global.prefix.to_string(), settle)
+}
+
+/// An unfinished segment as seen at one moment: which file it is (inode) and its last change.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Unfinished {
+    path: std::path::PathBuf,
+    inode: u64,
+    len: u64,
+    mode: u32,
+    changed: (i64, i64),
+}
+
+/// The segments with this prefix that are unfinished: size zero, or not yet readable by their
+/// owner (iceoryx2 keeps a segment write-only until it has initialised it).
+fn unfinished_segments(prefix: &str) -> Vec<Unfinished> {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
+        .filter_map(|f| Some((f.path(), f.metadata().ok()?)))
+        .filter(|(_, m)| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
+        .map(|(path, m)| Unfinished {
+            path,
+            inode: m.ino(),
+            len: m.len(),
+            mode: m.mode(),
+            changed: (m.ctime(), m.ctime_nsec()),
+        })
+        .collect()
+}
+
+/// Removes the shared-memory segments with this prefix that are unfinished and stay so,
+/// unchanged (the same file, no change of size, content or mode), over `settle`: what a
+/// process killed while it created a service leaves, a segment of size zero or one its creator
+/// never made readable. iceoryx2 0.10 waits for such a segment to be finished, and for one of
+/// size zero it waits forever (its `posix_shared_memory` open has no timeout there): a plant
+/// that died at start-up once left `trms run` waiting in its cleanup for good, and a service
+/// restarted after such a death hung opening its ports (`tests/abandoned.rs`). The wait of
+/// `settle` happens only when there is an unfinished segment. Judged by two looks, not by the
+/// clock's time, so a step of the wall clock changes nothing; a creator stopped for longer
+/// than `settle` in the middle of creating a segment would lose it. `settle` zero: for after
+/// every process of the stack has exited, when no creator is left. Returns how many were
+/// removed.
+fn remove_unfinished_segments(prefix: &str, settle: Duration) -> usize {
     if prefix.is_empty() {
         return 0;
     }
-    // Unfinished segments and how long since they last changed (sized, written, chmod-ed).
-    let unfinished = || {
-        let now = std::time::SystemTime::now();
-        std::fs::read_dir("/dev/shm")
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
-            .filter_map(|f| Some((f.path(), f.metadata().ok()?)))
-            .filter(|(_, m)| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
-            .map(move |(p, m)| {
-                let ctime = std::time::UNIX_EPOCH
-                    + Duration::new(m.ctime().max(0) as u64, m.ctime_nsec().max(0) as u32);
-                let changed = m.modified().map_or(ctime, |t| t.max(ctime));
-                (p, now.duration_since(changed).unwrap_or_default())
-            })
-    };
-    if unfinished().any(|(_, age)| age < settle) {
-        std::thread::sleep(settle);
+    let first = unfinished_segments(prefix);
+    if first.is_empty() {
+        return 0;
     }
-    unfinished()
-        .filter(|(_, age)| *age >= settle)
-        .filter(|(p, _)| std::fs::remove_file(p).is_ok())
+    std::thread::sleep(settle);
+    unfinished_segments(prefix)
+        .into_iter()
+        .filter(|u| first.contains(u))
+        .filter(|u| std::fs::remove_file(&u.path).is_ok())
         .count()
 }
 
@@ -483,8 +513,9 @@ mod tests {
     use std::os::unix::fs::PermissionsExt;
     use std::time::Duration;
 
-    /// Segments left half-made (size zero, or never made readable) go; finished ones, and
-    /// those of other prefixes, stay.
+    /// Segments left half-made (size zero, or never made readable) go once they have stayed
+    /// so over the wait; finished ones, those of other prefixes, and one its creator finishes
+    /// during the wait stay.
     #[test]
     fn unfinished_segments_are_removed_and_finished_ones_kept() {
         let prefix = format!("trmsunfinished{}_", std::process::id());
@@ -498,21 +529,40 @@ mod tests {
         let empty_readable = make("b.dynamic", 0, 0o600);
         let sized_write_only = make("c.event_mgmt", 100, 0o200);
         let finished = make("d.dynamic", 64, 0o600);
+        let being_made = make("f.dynamic", 0, 0o200);
         let other = std::path::Path::new("/dev/shm").join(format!("x{prefix}e.dynamic"));
         std::fs::write(&other, b"").unwrap();
-        // Young ones are given time to be finished; these stay unfinished.
+        // Its creator sizes it and makes it readable while the remover waits.
+        let creator = {
+            let p = being_made.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(100));
+                let f = std::fs::OpenOptions::new().write(true).open(&p).unwrap();
+                f.set_len(64).unwrap();
+                std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+            })
+        };
         let t0 = std::time::Instant::now();
         assert_eq!(
-            super::remove_unfinished_segments(&prefix, Duration::from_millis(1100)),
+            super::remove_unfinished_segments(&prefix, Duration::from_millis(400)),
             3
         );
-        assert!(t0.elapsed() >= Duration::from_millis(1100));
+        assert!(t0.elapsed() >= Duration::from_millis(400));
+        creator.join().unwrap();
         for p in [&empty_write_only, &empty_readable, &sized_write_only] {
             assert!(!p.exists(), "{} left", p.display());
         }
-        assert!(finished.exists() && other.exists());
-        let _ = std::fs::remove_file(&finished);
-        let _ = std::fs::remove_file(&other);
+        assert!(finished.exists() && being_made.exists() && other.exists());
+        // Nothing unfinished: no wait at all.
+        let t0 = std::time::Instant::now();
+        assert_eq!(
+            super::remove_unfinished_segments(&prefix, Duration::from_secs(5)),
+            0
+        );
+        assert!(t0.elapsed() < Duration::from_secs(5));
+        for p in [&finished, &being_made, &other] {
+            let _ = std::fs::remove_file(p);
+        }
         assert_eq!(super::remove_unfinished_segments("", Duration::ZERO), 0);
     }
 }
