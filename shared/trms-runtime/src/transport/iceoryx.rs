@@ -442,27 +442,33 @@ fn unfinished_segments(prefix: &str) -> Vec<Unfinished> {
 /// never made readable. iceoryx2 0.10 waits for such a segment to be finished, and for one of
 /// size zero it waits forever (its `posix_shared_memory` open has no timeout there): a plant
 /// that died at start-up once left `trms run` waiting in its cleanup for good, and a service
-/// restarted after such a death hung opening its ports (`tests/abandoned.rs`). The wait of
-/// `settle` happens only when there is an unfinished segment. Judged by two looks, not by the
-/// clock's time, so a step of the wall clock changes nothing; a creator stopped for longer
-/// than `settle` in the middle of creating a segment would lose it. `settle` zero: for after
+/// restarted after such a death hung opening its ports (`tests/abandoned.rs`). It waits only
+/// while there is an unfinished segment, and no longer than until those it saw are finished
+/// (a sibling starting at the same moment costs it milliseconds; an abandoned one `settle`).
+/// Judged by looks, not by the clock's time, so a step of the wall clock changes nothing; a
+/// creator stopped for longer than `settle` in the middle of creating a segment would lose it. `settle` zero: for after
 /// every process of the stack has exited, when no creator is left. Returns how many were
 /// removed.
 fn remove_unfinished_segments(prefix: &str, settle: Duration) -> usize {
     if prefix.is_empty() {
         return 0;
     }
-    let first = unfinished_segments(prefix);
-    if first.is_empty() {
-        return 0;
+    let mut left = unfinished_segments(prefix);
+    let start = std::time::Instant::now();
+    // Look again every few milliseconds: a sibling's segment being made is finished within
+    // a few system calls, and then this start need not wait any longer.
+    while !left.is_empty() && start.elapsed() < settle {
+        std::thread::sleep(LOOK_AGAIN.min(settle));
+        let now = unfinished_segments(prefix);
+        left.retain(|u| now.contains(u));
     }
-    std::thread::sleep(settle);
-    unfinished_segments(prefix)
-        .into_iter()
-        .filter(|u| first.contains(u))
+    left.into_iter()
         .filter(|u| std::fs::remove_file(&u.path).is_ok())
         .count()
 }
+
+/// How often an unfinished segment is looked at again while it is given time to be finished.
+const LOOK_AGAIN: Duration = Duration::from_millis(10);
 
 /// After every process of a run has exited: removes whatever still carries the run's unique
 /// prefix (iceoryx2 keeps a per-prefix management segment in /dev/shm), so a run leaves
@@ -553,6 +559,33 @@ mod tests {
             assert!(!p.exists(), "{} left", p.display());
         }
         assert!(finished.exists() && being_made.exists() && other.exists());
+        // A sibling's segment being made: waited for only until it is finished, then kept.
+        let sibling = make("g.dynamic", 0, 0o200);
+        let finisher = {
+            let p = sibling.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(50));
+                std::fs::OpenOptions::new()
+                    .write(true)
+                    .open(&p)
+                    .unwrap()
+                    .set_len(64)
+                    .unwrap();
+                std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+            })
+        };
+        let t0 = std::time::Instant::now();
+        assert_eq!(
+            super::remove_unfinished_segments(&prefix, Duration::from_secs(5)),
+            0
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "waited out the settle time"
+        );
+        finisher.join().unwrap();
+        assert!(sibling.exists());
+        let _ = std::fs::remove_file(&sibling);
         // Nothing unfinished: no wait at all.
         let t0 = std::time::Instant::now();
         assert_eq!(
