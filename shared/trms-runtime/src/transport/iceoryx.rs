@@ -349,13 +349,11 @@ pub fn foreign_owner(cfg: &iceoryx2::config::Config) -> Option<u32> {
     if prefix.is_empty() || me.is_root() {
         return None;
     }
-    std::fs::read_dir("/dev/shm")
-        .ok()?
-        .flatten()
-        .filter(|f| f.file_name().to_string_lossy().starts_with(&prefix))
+    let other = shm_entries(&prefix)
         .filter_map(|f| f.metadata().ok())
         .map(|m| m.uid())
-        .find(|u| *u != me.as_raw())
+        .find(|u| *u != me.as_raw());
+    other
 }
 
 /// iceoryx2 creates its per-prefix node-id counter (`<prefix>…global_mgmt` in /dev/shm)
@@ -368,13 +366,8 @@ fn restrict_node_counter(prefix: &str) {
     if prefix.is_empty() {
         return;
     }
-    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
-        return;
-    };
-    for f in rd.flatten() {
-        let n = f.file_name();
-        let n = n.to_string_lossy();
-        if n.starts_with(prefix) && n.ends_with(".global_mgmt") {
+    for f in shm_entries(prefix) {
+        if f.file_name().to_string_lossy().ends_with(".global_mgmt") {
             let _ = std::fs::set_permissions(f.path(), std::fs::Permissions::from_mode(0o600));
         }
     }
@@ -405,6 +398,15 @@ fn remove_abandoned_segments(cfg: &iceoryx2::config::Config) -> usize {
     remove_unfinished_segments(&cfg.global.prefix.to_string(), settle)
 }
 
+/// The entries of /dev/shm that carry this prefix (a stack's segments).
+fn shm_entries(prefix: &str) -> impl Iterator<Item = std::fs::DirEntry> + '_ {
+    std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(move |f| f.file_name().to_string_lossy().starts_with(prefix))
+}
+
 /// An unfinished segment as seen at one moment: which file it is (inode) and its last change.
 #[derive(Debug, Clone, PartialEq, Eq)]
 struct Unfinished {
@@ -419,11 +421,7 @@ struct Unfinished {
 /// owner (iceoryx2 keeps a segment write-only until it has initialised it).
 fn unfinished_segments(prefix: &str) -> Vec<Unfinished> {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    std::fs::read_dir("/dev/shm")
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter(|f| f.file_name().to_string_lossy().starts_with(prefix))
+    shm_entries(prefix)
         .filter_map(|f| Some((f.path(), f.metadata().ok()?)))
         .filter(|(_, m)| m.len() == 0 || m.permissions().mode() & 0o400 == 0)
         .map(|(path, m)| Unfinished {
@@ -446,9 +444,9 @@ fn unfinished_segments(prefix: &str) -> Vec<Unfinished> {
 /// while there is an unfinished segment, and no longer than until those it saw are finished
 /// (a sibling starting at the same moment costs it milliseconds; an abandoned one `settle`).
 /// Judged by looks, not by the clock's time, so a step of the wall clock changes nothing; a
-/// creator stopped for longer than `settle` in the middle of creating a segment would lose it. `settle` zero: for after
-/// every process of the stack has exited, when no creator is left. Returns how many were
-/// removed.
+/// creator stopped for longer than `settle` in the middle of creating a segment would lose it.
+/// `settle` zero: for after every process of the stack has exited, when no creator is left.
+/// Returns how many were removed.
 fn remove_unfinished_segments(prefix: &str, settle: Duration) -> usize {
     if prefix.is_empty() {
         return 0;
