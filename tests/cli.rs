@@ -382,3 +382,84 @@ fn robust_model_truth_gives_the_controller_the_truth() {
         "[possible values: nominal, truth]",
     );
 }
+
+/// `trms robust` tells the truths no controller can keep within the stops from those a
+/// controller is to blame for, and counts the feasible ones apart. Checked here against
+/// `trms sim --open-loop`: full main duty toward the stop from the first tick (tail off)
+/// keeps a "main-rotor" sample inside and leaves +-1.2 rad on the others.
+#[test]
+fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
+    let dir = Scratch::new("robust-reach");
+    let out = dir.path("robust");
+    let o = trms(&[
+        "robust",
+        "--samples",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
+    let headers = rd.headers().unwrap().clone();
+    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
+    let rows: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
+    let flag = |r: &csv::StringRecord, name: &str| r[col(name)].parse::<bool>().unwrap();
+    let reach = |i: usize| rows[i][col("reach")].to_string();
+    // The extremes of sample i's pitch under full main duty up and down, by `trms sim`.
+    let extremes = |i: usize| -> (f64, f64) {
+        let o = trms(&["robust", "--sample-config", &i.to_string()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let cfg = dir.path(&format!("sample-{i}.toml"));
+        std::fs::write(&cfg, stdout(&o)).unwrap();
+        let run = |duty: f64| -> Vec<f64> {
+            let inputs = dir.path(&format!("duty-{i}-{duty}.csv"));
+            let mut text = String::from("t,U_h,U_v\n");
+            for k in 0..=5000 {
+                text += &format!("{},0,{duty}\n", k as f64 * 0.01);
+            }
+            std::fs::write(&inputs, text).unwrap();
+            let states = dir.path(&format!("states-{i}-{duty}.csv"));
+            let o = trms(&[
+                "sim",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--open-loop",
+                inputs.to_str().unwrap(),
+                "--x0",
+                "0,-0.5,0,0,0,0",
+                "--out",
+                states.to_str().unwrap(),
+            ]);
+            assert!(o.status.success(), "{}", stderr(&o));
+            let mut rd = csv::Reader::from_path(&states).unwrap();
+            rd.records()
+                .map(|r| r.unwrap()[2].parse().unwrap())
+                .collect()
+        };
+        let lowest = run(1.0).into_iter().fold(f64::MAX, f64::min);
+        let highest = run(-1.0).into_iter().fold(f64::MIN, f64::max);
+        (lowest, highest)
+    };
+    // Seed 1: sample 2 is kept inside by the main rotor, sample 3 only with a tail kick,
+    // sample 4 by nothing.
+    assert_eq!(
+        [2, 3, 4].map(reach),
+        ["main-rotor", "tail-kick", "beyond"].map(String::from)
+    );
+    let (lo, hi) = extremes(2);
+    assert!(lo >= -1.2 && hi <= 1.2, "sample 2: {lo} {hi}");
+    for i in [3, 4] {
+        let (lo, hi) = extremes(i);
+        assert!(lo < -1.2 || hi > 1.2, "sample {i}: {lo} {hi}");
+    }
+    // A truth beyond reach is never bounded.
+    assert!(!flag(&rows[4], "bounded"));
+    let feasible = rows
+        .iter()
+        .filter(|r| &r[col("reach")] != "beyond" && flag(r, "holds_reference"))
+        .count();
+    let got = report["feasible"]["fraction"].as_f64().unwrap();
+    assert!((got - feasible as f64 / 5.0).abs() < 1e-12, "{got}");
+}

@@ -10,6 +10,7 @@
 //! - [`params`]: the physical parameter set (serde), with validation.
 //! - [`model`]: the TRMS equations (spec section 1) and the control-model terms (section 2).
 //! - [`plant`]: the simulated rig: RK4 integration, faults, sensor model.
+//! - [`reach`]: what the plant can do at all: the pitch envelope under extreme duties.
 //! - [`lti`]: exact zero-order-hold discretisation of linear filters.
 //! - [`levant`]: Levant's robust exact differentiators.
 //! - [`eso`]: the model-based state observer, the alternative for the angle rates.
@@ -36,6 +37,7 @@ pub mod observer;
 pub mod params;
 pub mod plan;
 pub mod plant;
+pub mod reach;
 pub mod reference;
 pub mod scenario;
 pub mod sim;

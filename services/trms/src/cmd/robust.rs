@@ -25,7 +25,9 @@ use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::params::{Params, ParamsOverride};
-use trms_core::scenario::ScenarioName;
+use trms_core::reach::{pitch_reference_range, PitchReach, Probing, Reach, ScenarioReach};
+use trms_core::scenario::{Scenario, ScenarioName};
+use trms_core::Axes;
 
 #[derive(Args)]
 pub struct RobustArgs {
@@ -101,7 +103,7 @@ const KNOBS: [Knob; 19] = [
 ];
 
 /// One sample's result.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy)]
 struct Sample {
     index: usize,
     /// Error indices: square h, v, sine h, v (the chosen law, then the PID).
@@ -109,6 +111,29 @@ struct Sample {
     pid: [f64; 4],
     bounded: bool,
     beats_pid: bool,
+    /// The truth's physics allows both scenarios: see [`Physics`].
+    physics: Physics,
+}
+
+/// What the sample's truth allows on both scenarios, whatever the controller
+/// ([`trms_core::reach`]).
+#[derive(Debug, Clone, Copy)]
+struct Physics {
+    /// How the beam can be kept within the bounds from the scenarios' start (the worse).
+    reach: Reach,
+    /// The beam can rest at both ends of the pitch reference with |duty| <= 1.
+    holds_reference: bool,
+}
+
+impl Physics {
+    fn within_reach(&self) -> bool {
+        self.reach != Reach::Beyond
+    }
+
+    /// Both: a sample a controller can be blamed for.
+    fn feasible(&self) -> bool {
+        self.within_reach() && self.holds_reference
+    }
 }
 
 #[derive(Serialize)]
@@ -134,6 +159,48 @@ struct ErrorIndex {
     sine: Axis,
 }
 
+/// The fractions over the feasible samples only.
+#[derive(Serialize)]
+struct Feasible {
+    /// Of all samples.
+    fraction: f64,
+    /// Of all samples: some probe keeps the beam within the bounds from the start.
+    within_reach_fraction: f64,
+    /// Of all samples: full main duty alone does (the tail rotor off).
+    main_rotor_alone_fraction: f64,
+    /// Of all samples: the beam can rest at the references' ends.
+    holds_reference_fraction: f64,
+    /// Of the samples within reach (whether or not they hold the references).
+    bounded_within_reach_fraction: f64,
+    /// Of the feasible samples.
+    bounded_fraction: f64,
+    /// Of the feasible samples.
+    beats_pid_fraction: f64,
+}
+
+impl Feasible {
+    fn of(samples: &[Sample]) -> Self {
+        let share = |n: usize, of: usize| if of == 0 { 0.0 } else { n as f64 / of as f64 };
+        let count = |f: &dyn Fn(&Sample) -> bool| samples.iter().filter(|s| f(s)).count();
+        let feasible = count(&|s| s.physics.feasible());
+        Self {
+            fraction: share(feasible, samples.len()),
+            within_reach_fraction: share(count(&|s| s.physics.within_reach()), samples.len()),
+            main_rotor_alone_fraction: share(
+                count(&|s| s.physics.reach == Reach::MainRotorAlone),
+                samples.len(),
+            ),
+            holds_reference_fraction: share(count(&|s| s.physics.holds_reference), samples.len()),
+            bounded_within_reach_fraction: share(
+                count(&|s| s.physics.within_reach() && s.bounded),
+                count(&|s| s.physics.within_reach()),
+            ),
+            bounded_fraction: share(count(&|s| s.physics.feasible() && s.bounded), feasible),
+            beats_pid_fraction: share(count(&|s| s.physics.feasible() && s.beats_pid), feasible),
+        }
+    }
+}
+
 #[derive(Serialize)]
 struct Report {
     samples: usize,
@@ -143,6 +210,8 @@ struct Report {
     model: Belief,
     bounded_fraction: f64,
     beats_pid_fraction: f64,
+    /// The samples whose truth a controller can be blamed for ([`Physics::feasible`]).
+    feasible: Feasible,
     error_index: ErrorIndex,
     wall_time_s: f64,
 }
@@ -159,14 +228,41 @@ fn perturbed(nominal: &Params, seed: u64, i: usize, spread: f64) -> (Params, [f6
     (p, factors)
 }
 
+/// The two scenarios of every sample.
+const SCENARIOS: [ScenarioName; 2] = [ScenarioName::Square, ScenarioName::Sine];
+
+/// What `cfg`'s truth allows on both scenarios (probed once per distinct start).
+fn physics(cfg: &Config) -> anyhow::Result<Physics> {
+    let model = cfg.model()?;
+    let bounds = Axes::new(YAW_BOUND, PITCH_BOUND);
+    let mut p = Physics {
+        reach: Reach::MainRotorAlone,
+        holds_reference: true,
+    };
+    let mut probed: Option<(Probing, PitchReach)> = None;
+    for sc in SCENARIOS {
+        let scenario = Scenario::new(sc, &model);
+        let probing = Probing::of(cfg, &scenario);
+        let envelope = match probed {
+            Some((seen, r)) if seen == probing => r,
+            _ => probing.reach(&model, bounds),
+        };
+        probed = Some((probing, envelope));
+        let r = ScenarioReach {
+            envelope,
+            reference_v: pitch_reference_range(&scenario, cfg.loop_.dt()),
+        };
+        p.reach = p.reach.max(envelope.reach);
+        p.holds_reference &= r.holds_reference();
+    }
+    Ok(p)
+}
+
 /// Runs square and sine with `law`: (indices, bounded).
 fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<([f64; 4], bool)> {
     let mut out = [0.0; 4];
     let mut bounded = true;
-    for (j, sc) in [ScenarioName::Square, ScenarioName::Sine]
-        .into_iter()
-        .enumerate()
-    {
+    for (j, sc) in SCENARIOS.into_iter().enumerate() {
         let (s, _) = simulate(cfg, sc, law, None, false, PlanSolve::Inline)?;
         out[2 * j] = s.indices.error_index.h;
         out[2 * j + 1] = s.indices.error_index.v;
@@ -236,6 +332,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
             pid,
             bounded,
             beats_pid: (0..2).all(|j| sum(&ours, j) < sum(&pid, j)),
+            physics: physics(cfg)?,
         })
     });
     bar.finish_and_clear();
@@ -263,6 +360,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
         model: a.model,
         bounded_fraction: samples.iter().filter(|s| s.bounded).count() as f64 / n,
         beats_pid_fraction: samples.iter().filter(|s| s.beats_pid).count() as f64 / n,
+        feasible: Feasible::of(&samples),
         error_index: ErrorIndex {
             square: axis(0),
             sine: axis(1),
@@ -295,6 +393,20 @@ fn print_human(r: &Report) {
         r.beats_pid_fraction * 100.0,
         r.wall_time_s
     );
+    let f = &r.feasible;
+    println!(
+        "  physics: within reach {:.1} % (by the main rotor alone {:.1} %), of those bounded {:.1} %; holds the references {:.1} %",
+        f.within_reach_fraction * 100.0,
+        f.main_rotor_alone_fraction * 100.0,
+        f.bounded_within_reach_fraction * 100.0,
+        f.holds_reference_fraction * 100.0,
+    );
+    println!(
+        "  feasible (both) {:.1} %: of those, bounded {:.1} %, beats PID {:.1} %",
+        f.fraction * 100.0,
+        f.bounded_fraction * 100.0,
+        f.beats_pid_fraction * 100.0,
+    );
     for (name, a) in [
         ("square", &r.error_index.square),
         ("sine", &r.error_index.sine),
@@ -309,6 +421,15 @@ fn print_human(r: &Report) {
             a.h.p90,
             a.v.p90
         );
+    }
+}
+
+/// The reach column's words.
+fn reach_name(r: Reach) -> &'static str {
+    match r {
+        Reach::MainRotorAlone => "main-rotor",
+        Reach::WithTailKick => "tail-kick",
+        Reach::Beyond => "beyond",
     }
 }
 
@@ -332,13 +453,21 @@ fn write_out(
             header.push(format!("{who}_{c}"));
         }
     }
-    header.extend(["bounded".into(), "beats_pid".into()]);
+    header.extend(["bounded", "beats_pid", "reach", "holds_reference"].map(String::from));
     w.write_record(&header)?;
     for ((_, _, factors), s) in configs.iter().zip(samples) {
         let mut rec: Vec<String> = vec![s.index.to_string()];
         rec.extend(factors.iter().map(|f| format!("{f:.6}")));
         rec.extend(s.law.iter().chain(&s.pid).map(|x| format!("{x:.4}")));
-        rec.extend([s.bounded.to_string(), s.beats_pid.to_string()]);
+        rec.extend(
+            [s.bounded, s.beats_pid]
+                .map(|b| b.to_string())
+                .into_iter()
+                .chain([
+                    reach_name(s.physics.reach).to_string(),
+                    s.physics.holds_reference.to_string(),
+                ]),
+        );
         w.write_record(&rec)?;
     }
     w.flush()?;

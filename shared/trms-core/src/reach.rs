@@ -1,0 +1,267 @@
+//! What the plant can do at all, whatever the controller: can the beam be kept within the
+//! rig's stops from a scenario's start, and can it rest at the reference?
+//!
+//! A Monte-Carlo over masses and lengths (`trms robust`) makes truths whose beam is so far out
+//! of balance that, from the paper's start (pitch -0.5, rotors at rest), the beam swings past
+//! the stops before a rotor with a time constant of more than a second can push back.
+//! Counting those as the controller's failures would judge the law by physics; this module
+//! probes the physics so the report can tell the two apart.
+//!
+//! The probes: full main duty toward the threatened stop from the first instant, with the
+//! tail rotor off, and then with a tail kick (full tail duty for a while, then off), since a
+//! tail rotor spun up from rest kicks the pitch by its reaction (eq. 7) but also turns the
+//! beam in yaw, which has stops too. A beam that leaves the bounds under every probe is called
+//! beyond reach. These are probes, not a proof: they assume that pushing the main rotor harder
+//! at every instant never ends worse (true for the first swing of this pendulum-like axis,
+//! where the stops are crossed), and they try a grid of kicks, not every tail duty.
+
+use crate::axes::Axes;
+use crate::config::{Config, ConfigError};
+use crate::model::{Model, RateState};
+use crate::plant::{Faults, Plant};
+use crate::scenario::Scenario;
+
+/// How a truth can be kept within the stops from a start, best first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Reach {
+    /// Full main duty toward the threatened stop keeps it inside, tail rotor off.
+    MainRotorAlone,
+    /// Only with a tail kick from the grid beside it (yaw kept inside too).
+    WithTailKick,
+    /// No probe keeps the beam inside.
+    Beyond,
+}
+
+/// What one truth can do from one start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PitchReach {
+    pub reach: Reach,
+    /// The main rotor alone, tail off: the lowest pitch under full up duty and the highest
+    /// under full down duty, rad. No controller keeps the pitch nearer the start without
+    /// the tail rotor.
+    pub main_alone: [f64; 2],
+    /// The pitches the beam can rest at with |main duty| <= 1: `[down, up]` (the steady
+    /// pitch of full negative and full positive duty; `None` past the top).
+    pub holdable: [Option<f64>; 2],
+}
+
+impl PitchReach {
+    /// Whether the beam can rest at `pitch` with |main duty| <= 1.
+    pub fn holds(&self, pitch: f64) -> bool {
+        let lo = self.holdable[0].unwrap_or(f64::NEG_INFINITY);
+        let hi = self.holdable[1].unwrap_or(f64::INFINITY);
+        (lo..=hi).contains(&pitch)
+    }
+}
+
+/// The tail kicks tried: full tail duty either way for this long from the start, s.
+const KICKS_S: [f64; 5] = [0.25, 0.5, 1.0, 1.5, 2.0];
+
+/// How far one probe took the beam, rad.
+#[derive(Debug, Clone, Copy)]
+struct Excursion {
+    pitch: [f64; 2],
+    yaw_abs: f64,
+}
+
+/// Where `x0` is probed, and for how long.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Probing {
+    pub x0: RateState,
+    pub faults: Faults,
+    pub duration_s: f64,
+    /// The angles are looked at this often, s.
+    pub sample_s: f64,
+    /// The longest RK4 step, s.
+    pub max_substep_s: f64,
+}
+
+impl Probing {
+    /// Main duty `main` throughout, tail duty `tail` for the first `kick_s`, then 0; ends as
+    /// soon as `go_on` says no (the probe has failed: the rest would not change that).
+    fn run(
+        &self,
+        model: &Model,
+        (main, tail, kick_s): (f64, f64, f64),
+        go_on: impl Fn(&Excursion) -> bool,
+    ) -> Excursion {
+        let mut plant = Plant::new(*model, &self.x0, self.faults, self.max_substep_s);
+        let a = self.x0.angle;
+        let mut e = Excursion {
+            pitch: [a.v, a.v],
+            yaw_abs: a.h.abs(),
+        };
+        let steps = (self.duration_s / self.sample_s).ceil() as usize;
+        for k in 0..steps {
+            let h = if (k as f64) * self.sample_s < kick_s {
+                tail
+            } else {
+                0.0
+            };
+            plant.advance(Axes::new(h, main), self.sample_s);
+            let a = plant.state().angle;
+            e.pitch = [e.pitch[0].min(a.v), e.pitch[1].max(a.v)];
+            e.yaw_abs = e.yaw_abs.max(a.h.abs());
+            if !go_on(&e) {
+                break;
+            }
+        }
+        e
+    }
+
+    /// How `model` can be kept within `bounds` (|yaw| <= h, |pitch| <= v) from here.
+    pub fn reach(&self, model: &Model, bounds: Axes<f64>) -> PitchReach {
+        // Toward each stop: the main rotor alone, else the first kick that keeps both axes in.
+        // (Only the threatened side counts: full duty toward one stop may well end at the
+        // other's level, which a controller would not do.)
+        let toward = |main: f64, side: usize| -> (f64, Reach) {
+            let inside = |e: &Excursion| e.pitch[side].abs() <= bounds.v && e.yaw_abs <= bounds.h;
+            let alone = self.run(model, (main, 0.0, 0.0), |_| true);
+            if inside(&alone) {
+                return (alone.pitch[side], Reach::MainRotorAlone);
+            }
+            let kicked = KICKS_S
+                .iter()
+                .flat_map(|&t| [-1.0, 1.0].map(|h| (h, t)))
+                .any(|(h, t)| inside(&self.run(model, (main, h, t), inside)));
+            let reach = if kicked {
+                Reach::WithTailKick
+            } else {
+                Reach::Beyond
+            };
+            (alone.pitch[side], reach)
+        };
+        let (lowest, up) = toward(1.0, 0);
+        let (highest, down) = toward(-1.0, 1);
+        PitchReach {
+            reach: up.max(down),
+            main_alone: [lowest, highest],
+            holdable: [-1.0, 1.0].map(|u| model.steady_pitch(model.thrust_v(u))),
+        }
+    }
+}
+
+impl Probing {
+    /// The start of `scenario` with the truth of `cfg` (its faults over `cfg`'s, the plant's
+    /// sub-step, the angles looked at every control period).
+    pub fn of(cfg: &Config, scenario: &Scenario) -> Self {
+        let dt = cfg.loop_.dt();
+        Self {
+            x0: scenario.x0,
+            faults: scenario.faults.overlay(&cfg.faults),
+            duration_s: scenario.duration_s,
+            sample_s: dt,
+            max_substep_s: dt / f64::from(cfg.loop_.plant_substeps),
+        }
+    }
+}
+
+/// Lowest and highest raw pitch reference of `scenario`, sampled every `dt`, rad.
+pub fn pitch_reference_range(scenario: &Scenario, dt: f64) -> [f64; 2] {
+    let ticks = (scenario.duration_s / dt).ceil() as usize;
+    (0..=ticks)
+        .map(|k| scenario.shape.raw(k as f64 * dt).v)
+        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+            [lo.min(v), hi.max(v)]
+        })
+}
+
+/// A scenario's demands against what the truth of a configuration (`[plant]`) can do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScenarioReach {
+    pub envelope: PitchReach,
+    /// [`pitch_reference_range`].
+    pub reference_v: [f64; 2],
+}
+
+impl ScenarioReach {
+    pub fn of(cfg: &Config, scenario: &Scenario, bounds: Axes<f64>) -> Result<Self, ConfigError> {
+        Ok(Self {
+            envelope: Probing::of(cfg, scenario).reach(&cfg.model()?, bounds),
+            reference_v: pitch_reference_range(scenario, cfg.loop_.dt()),
+        })
+    }
+
+    /// Whether the beam can rest at both ends of the pitch reference.
+    pub fn holds_reference(&self) -> bool {
+        self.reference_v.iter().all(|&v| self.envelope.holds(v))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+    use crate::scenario::ScenarioName;
+
+    const STOPS: Axes<f64> = Axes { h: 3.0, v: 1.2 };
+
+    fn reach_of(p: Params) -> PitchReach {
+        let probing = Probing {
+            x0: RateState {
+                angle: Axes::new(0.0, -0.5),
+                ..Default::default()
+            },
+            faults: Faults::default(),
+            duration_s: 20.0,
+            sample_s: 0.01,
+            max_substep_s: 0.001,
+        };
+        probing.reach(&Model::new(p).unwrap(), STOPS)
+    }
+
+    fn nose_heavy(by: f64) -> Params {
+        let nominal = Params::default();
+        Params {
+            m_mr: nominal.m_mr * by,
+            l_m: nominal.l_m * by,
+            ..nominal
+        }
+    }
+
+    #[test]
+    fn the_nominal_rig_is_kept_within_its_stops_by_the_main_rotor() {
+        let r = reach_of(Params::default());
+        assert_eq!(r.reach, Reach::MainRotorAlone, "{r:?}");
+        assert!(r.holds(0.2) && r.holds(-0.2), "{r:?}");
+        // Full up duty from pitch -0.5 at rest: the beam still sinks before it rises.
+        assert!(r.main_alone[0] < -0.5 && r.main_alone[1] >= -0.5, "{r:?}");
+    }
+
+    /// A nose-heavy beam falls past the lower stop under full main duty (the rotor's lag is
+    /// longer than the fall), and no tail kick that keeps the yaw inside saves it.
+    #[test]
+    fn a_nose_heavy_beam_is_beyond_reach() {
+        let r = reach_of(nose_heavy(1.03));
+        assert_eq!(r.reach, Reach::MainRotorAlone, "{r:?}");
+        let r = reach_of(nose_heavy(1.1));
+        assert!(r.main_alone[0] < -1.2, "{r:?}");
+        assert_eq!(r.reach, Reach::Beyond, "{r:?}");
+        assert!(!r.holds(0.2), "{r:?}");
+    }
+
+    #[test]
+    fn holding_needs_a_pitch_between_the_extreme_steady_pitches() {
+        let r = PitchReach {
+            reach: Reach::MainRotorAlone,
+            main_alone: [0.0, 0.0],
+            holdable: [Some(-0.1), Some(0.9)],
+        };
+        assert!(r.holds(0.2) && !r.holds(-0.2) && !r.holds(1.0));
+        let open = PitchReach {
+            holdable: [None, None],
+            ..r
+        };
+        assert!(open.holds(-3.0) && open.holds(3.0));
+    }
+
+    #[test]
+    fn the_paper_square_wave_is_within_the_nominal_rigs_reach() {
+        let cfg = Config::default();
+        let scenario = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
+        let r = ScenarioReach::of(&cfg, &scenario, STOPS).unwrap();
+        assert_eq!(r.reference_v, [-0.2, 0.2]);
+        assert_eq!(r.envelope.reach, Reach::MainRotorAlone);
+        assert!(r.holds_reference(), "{r:?}");
+    }
+}
