@@ -462,4 +462,15 @@ fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
         .count();
     let got = report["feasible"]["fraction"].as_f64().unwrap();
     assert!((got - feasible as f64 / 5.0).abs() < 1e-12, "{got}");
+    // The feasible samples' error indices, from the same rows.
+    let worst_square = rows
+        .iter()
+        .filter(|r| &r[col("reach")] != "beyond" && flag(r, "holds_reference"))
+        .map(|r| {
+            r[col("law_square_h")].parse::<f64>().unwrap()
+                + r[col("law_square_v")].parse::<f64>().unwrap()
+        })
+        .fold(f64::MIN, f64::max);
+    let max = report["feasible"]["sum"]["square"]["max"].as_f64().unwrap();
+    assert!((max - worst_square).abs() < 1e-3, "{max} {worst_square}");
 }

@@ -118,7 +118,7 @@ fn the_sign_function_baseline_switches_its_virtual_control() {
 }
 
 /// The target: back within 0.05 rad, and staying there, within 3.3 s of the fault
-/// (2.87 s measured; the physical floor, full duty from the instant of the fault, is 2.84 s).
+/// (2.84 s measured; the physical floor, full duty from the instant of the fault, is 2.84 s).
 #[test]
 fn loss_of_20_percent_is_rejected() {
     let cfg = Config::default();

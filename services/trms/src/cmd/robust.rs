@@ -176,6 +176,14 @@ struct Feasible {
     bounded_fraction: f64,
     /// Of the feasible samples.
     beats_pid_fraction: f64,
+    /// H + V error index over the feasible samples (null if there is none).
+    sum: Option<ScenarioSums>,
+}
+
+#[derive(Serialize)]
+struct ScenarioSums {
+    square: Percentiles,
+    sine: Percentiles,
 }
 
 impl Feasible {
@@ -197,6 +205,19 @@ impl Feasible {
             ),
             bounded_fraction: share(count(&|s| s.physics.feasible() && s.bounded), feasible),
             beats_pid_fraction: share(count(&|s| s.physics.feasible() && s.beats_pid), feasible),
+            sum: (feasible > 0).then(|| {
+                let sums = |j: usize| {
+                    samples
+                        .iter()
+                        .filter(|s| s.physics.feasible())
+                        .map(|s| s.law[2 * j] + s.law[2 * j + 1])
+                        .collect()
+                };
+                ScenarioSums {
+                    square: percentiles(sums(0)),
+                    sine: percentiles(sums(1)),
+                }
+            }),
         }
     }
 }
@@ -402,10 +423,14 @@ fn print_human(r: &Report) {
         f.holds_reference_fraction * 100.0,
     );
     println!(
-        "  feasible (both) {:.1} %: of those, bounded {:.1} %, beats PID {:.1} %",
+        "  feasible (both) {:.1} %: of those, bounded {:.1} %, beats PID {:.1} %{}",
         f.fraction * 100.0,
         f.bounded_fraction * 100.0,
         f.beats_pid_fraction * 100.0,
+        f.sum.as_ref().map_or(String::new(), |s| format!(
+            ", H+V p90 square {:.1}, sine {:.1}",
+            s.square.p90, s.sine.p90
+        )),
     );
     for (name, a) in [
         ("square", &r.error_index.square),

@@ -72,7 +72,9 @@ pub struct PlanConfig {
     pub use_disturbance_estimate: bool,
     /// A new plan starts from the rig's estimated state when it has left the plan by more
     /// than this on either axis, rad (0: never): the plan then describes the recovery the
-    /// rig can make (a lost share of thrust, a push), not where it should have been.
+    /// rig can make (a lost share of thrust, a push), not where it should have been. Too
+    /// small and a mis-modelled rig (a truth whose balance the model gets wrong) leaves every
+    /// plan within its hold-off, and the new starts lock into a swing of their own.
     pub resync_threshold_rad: f64,
     /// Least time between two such new starts, s.
     pub resync_holdoff_s: f64,
@@ -95,7 +97,7 @@ impl Default for PlanConfig {
             new_plan_steps: 2,
             new_plan_s: 1.0,
             use_disturbance_estimate: true,
-            resync_threshold_rad: 0.04,
+            resync_threshold_rad: 0.15,
             resync_holdoff_s: 1.0,
         }
     }
