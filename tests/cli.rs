@@ -305,44 +305,74 @@ fn config_prints_a_loadable_default() {
     );
 }
 
-/// `trms robust --sample-config N` prints sample N's configuration (its truth in `[plant]`,
-/// the nominal model in `[model]`): `trms sim` on it gives that sample's figures in
-/// `trms robust --out`'s samples.csv, so a failing sample can be looked at run by run.
-#[test]
-fn a_robust_sample_reproduces_with_sim() {
-    let dir = Scratch::new("robust-sample");
-    let out = dir.path("robust");
-    let o = trms(&[
-        "robust",
-        "--samples",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    // --out keeps the summary --json prints (all but its own wall time).
-    let printed: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let kept: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    let without_wall = |mut v: serde_json::Value| {
-        v.as_object_mut().unwrap().remove("wall_time_s");
-        v
-    };
-    assert_eq!(without_wall(printed), without_wall(kept));
-    let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
-    let headers = rd.headers().unwrap().clone();
-    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
-    let row = rd.records().nth(2).unwrap().unwrap();
-    let o = trms(&["robust", "--sample-config", "2"]);
+/// One `trms robust --samples N --out DIR --json` run: what it printed and its samples.csv.
+struct RobustRun {
+    printed: serde_json::Value,
+    out: std::path::PathBuf,
+    headers: csv::StringRecord,
+    rows: Vec<csv::StringRecord>,
+}
+
+impl RobustRun {
+    fn new(dir: &Scratch, samples: usize) -> Self {
+        let out = dir.path("robust");
+        let n = samples.to_string();
+        let o = trms(&[
+            "robust",
+            "--samples",
+            &n,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
+        Self {
+            printed: serde_json::from_str(&stdout(&o)).unwrap(),
+            headers: rd.headers().unwrap().clone(),
+            rows: rd.records().map(Result::unwrap).collect(),
+            out,
+        }
+    }
+
+    /// Sample `i`'s value in column `name`.
+    fn get(&self, i: usize, name: &str) -> &str {
+        let col = self.headers.iter().position(|h| h == name).unwrap();
+        &self.rows[i][col]
+    }
+}
+
+/// `trms robust --sample-config i` written to a file in `dir`.
+fn robust_sample_config(dir: &Scratch, i: usize) -> std::path::PathBuf {
+    let o = trms(&["robust", "--sample-config", &i.to_string()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     assert!(
         text.contains("[plant]") && text.contains("[model]"),
         "{text}"
     );
-    let cfg = dir.path("sample-2.toml");
+    let cfg = dir.path(&format!("sample-{i}.toml"));
     std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+/// `trms robust --sample-config N` prints sample N's configuration (its truth in `[plant]`,
+/// the nominal model in `[model]`): `trms sim` on it gives that sample's figures in
+/// `trms robust --out`'s samples.csv, so a failing sample can be looked at run by run.
+#[test]
+fn a_robust_sample_reproduces_with_sim() {
+    let dir = Scratch::new("robust-sample");
+    let run = RobustRun::new(&dir, 3);
+    // --out keeps the summary --json prints (all but its own wall time).
+    let kept: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.out.join("summary.json")).unwrap())
+            .unwrap();
+    let without_wall = |mut v: serde_json::Value| {
+        v.as_object_mut().unwrap().remove("wall_time_s");
+        v
+    };
+    assert_eq!(without_wall(run.printed.clone()), without_wall(kept));
+    let cfg = robust_sample_config(&dir, 2);
     let o = trms(&[
         "sim",
         "--scenario",
@@ -354,7 +384,7 @@ fn a_robust_sample_reproduces_with_sim() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     for (ax, name) in [("h", "law_square_h"), ("v", "law_square_v")] {
-        let want: f64 = row[col(name)].parse().unwrap();
+        let want: f64 = run.get(2, name).parse().unwrap();
         let got = v["error_index"][ax].as_f64().unwrap();
         assert!(
             (got - want).abs() < 1e-3,
@@ -390,29 +420,11 @@ fn robust_model_truth_gives_the_controller_the_truth() {
 #[test]
 fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
     let dir = Scratch::new("robust-reach");
-    let out = dir.path("robust");
-    let o = trms(&[
-        "robust",
-        "--samples",
-        "5",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
-    let headers = rd.headers().unwrap().clone();
-    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
-    let rows: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
-    let flag = |r: &csv::StringRecord, name: &str| r[col(name)].parse::<bool>().unwrap();
-    let reach = |i: usize| rows[i][col("reach")].to_string();
+    let run = RobustRun::new(&dir, 5);
+    let flag = |i: usize, name: &str| run.get(i, name).parse::<bool>().unwrap();
     // The extremes of sample i's pitch under full main duty up and down, by `trms sim`.
     let extremes = |i: usize| -> (f64, f64) {
-        let o = trms(&["robust", "--sample-config", &i.to_string()]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        let cfg = dir.path(&format!("sample-{i}.toml"));
-        std::fs::write(&cfg, stdout(&o)).unwrap();
+        let cfg = robust_sample_config(&dir, i);
         let run = |duty: f64| -> Vec<f64> {
             let inputs = dir.path(&format!("duty-{i}-{duty}.csv"));
             let mut text = String::from("t,U_h,U_v\n");
@@ -445,8 +457,8 @@ fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
     // Seed 1: sample 2 is kept inside by the main rotor, sample 3 only with a tail kick,
     // sample 4 by nothing.
     assert_eq!(
-        [2, 3, 4].map(reach),
-        ["main-rotor", "tail-kick", "beyond"].map(String::from)
+        [2, 3, 4].map(|i| run.get(i, "reach")),
+        ["main-rotor", "tail-kick", "beyond"]
     );
     let (lo, hi) = extremes(2);
     assert!(lo >= -1.2 && hi <= 1.2, "sample 2: {lo} {hi}");
@@ -455,22 +467,22 @@ fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
         assert!(lo < -1.2 || hi > 1.2, "sample {i}: {lo} {hi}");
     }
     // A truth beyond reach is never bounded.
-    assert!(!flag(&rows[4], "bounded"));
-    let feasible = rows
-        .iter()
-        .filter(|r| &r[col("reach")] != "beyond" && flag(r, "holds_reference"))
-        .count();
-    let got = report["feasible"]["fraction"].as_f64().unwrap();
-    assert!((got - feasible as f64 / 5.0).abs() < 1e-12, "{got}");
+    assert!(!flag(4, "bounded"));
+    let feasible: Vec<usize> = (0..5)
+        .filter(|&i| run.get(i, "reach") != "beyond" && flag(i, "holds_reference"))
+        .collect();
+    let got = run.printed["feasible"]["fraction"].as_f64().unwrap();
+    assert!((got - feasible.len() as f64 / 5.0).abs() < 1e-12, "{got}");
     // The feasible samples' error indices, from the same rows.
-    let worst_square = rows
-        .iter()
-        .filter(|r| &r[col("reach")] != "beyond" && flag(r, "holds_reference"))
-        .map(|r| {
-            r[col("law_square_h")].parse::<f64>().unwrap()
-                + r[col("law_square_v")].parse::<f64>().unwrap()
-        })
-        .fold(f64::MIN, f64::max);
-    let max = report["feasible"]["sum"]["square"]["max"].as_f64().unwrap();
-    assert!((max - worst_square).abs() < 1e-3, "{max} {worst_square}");
+    let square = |i: usize| -> f64 {
+        ["law_square_h", "law_square_v"]
+            .map(|c| run.get(i, c).parse::<f64>().unwrap())
+            .iter()
+            .sum()
+    };
+    let worst = feasible.iter().map(|&i| square(i)).fold(f64::MIN, f64::max);
+    let max = run.printed["feasible"]["sum"]["square"]["max"]
+        .as_f64()
+        .unwrap();
+    assert!((max - worst).abs() < 1e-3, "{max} {worst}");
 }
