@@ -413,9 +413,9 @@ fn robust_model_truth_gives_the_controller_the_truth() {
     );
 }
 
-/// `trms robust` tells the truths no controller can keep within the stops from those a
-/// controller is to blame for, and counts the feasible ones apart. Checked here against
-/// `trms sim --open-loop`: full main duty toward the stop from the first tick (tail off)
+/// `trms robust` tells the truths its physics probes cannot keep within the stops from those
+/// a controller is to blame for, and counts the feasible ones apart. Checked here against
+/// `trms sim --open-loop`: full main duty against the swing from the first tick (tail off)
 /// keeps a "main-rotor" sample inside and leaves +-1.2 rad on the others.
 #[test]
 fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
@@ -466,7 +466,7 @@ fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
         let (lo, hi) = extremes(i);
         assert!(lo < -1.2 || hi > 1.2, "sample {i}: {lo} {hi}");
     }
-    // A truth beyond reach is never bounded.
+    // This truth beyond the probes' reach is not bounded by the law either.
     assert!(!flag(4, "bounded"));
     let feasible: Vec<usize> = (0..5)
         .filter(|&i| run.get(i, "reach") != "beyond" && flag(i, "holds_reference"))

@@ -7,13 +7,16 @@
 //! Counting those as the controller's failures would judge the law by physics; this module
 //! probes the physics so the report can tell the two apart.
 //!
-//! The probes: full main duty toward the threatened stop from the first instant, with the
-//! tail rotor off, and then with a tail kick (full tail duty for a while, then off), since a
-//! tail rotor spun up from rest kicks the pitch by its reaction (eq. 7) but also turns the
-//! beam in yaw, which has stops too. A beam that leaves the bounds under every probe is called
-//! beyond reach. These are probes, not a proof: they assume that pushing the main rotor harder
-//! at every instant never ends worse (true for the first swing of this pendulum-like axis,
-//! where the stops are crossed), and they try a grid of kicks, not every tail duty.
+//! The probes, for each stop: full main duty against a swing toward it (up against a fall,
+//! down against a rise) from the first instant, with the tail rotor off; failing that, the
+//! same with a tail kick (a constant tail duty for a while, then off), since a tail rotor
+//! spun up from rest kicks the pitch by its reaction (eq. 7) but also turns the beam in yaw,
+//! which has stops too. A beam that leaves the bounds under every probe is called beyond the
+//! probes' reach. That is evidence, not a proof that no controller can: the probes are a grid
+//! of open-loop duties, and a controller that shapes both duties in time may do better. (With
+//! full-duty kicks only, the paper's law kept one truth of `trms robust`'s seed 1 inside that
+//! the probes had called beyond, by 0.01 rad; with the moderate kicks added, neither law keeps
+//! any truth the probes call beyond inside, on that seed.)
 
 use crate::axes::Axes;
 use crate::config::{Config, ConfigError};
@@ -24,9 +27,9 @@ use crate::scenario::Scenario;
 /// How a truth can be kept within the stops from a start, best first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Reach {
-    /// Full main duty toward the threatened stop keeps it inside, tail rotor off.
+    /// Full main duty against the swing keeps both angles inside, tail rotor off.
     MainRotorAlone,
-    /// Only with a tail kick from the grid beside it (yaw kept inside too).
+    /// Only with one of the probed tail kicks beside it (both angles inside).
     WithTailKick,
     /// No probe keeps the beam inside.
     Beyond,
@@ -37,11 +40,12 @@ pub enum Reach {
 pub struct PitchReach {
     pub reach: Reach,
     /// The main rotor alone, tail off: the lowest pitch under full up duty and the highest
-    /// under full down duty, rad. No controller keeps the pitch nearer the start without
-    /// the tail rotor.
+    /// under full down duty, rad (NaN bounds if the model diverged).
     pub main_alone: [f64; 2],
-    /// The pitches the beam can rest at with |main duty| <= 1: `[down, up]` (the steady
-    /// pitch of full negative and full positive duty; `None` past the top).
+    /// The pitches the beam can rest at with |main duty| <= 1: `[down, up]`, the steady pitch
+    /// of full negative and of full positive duty; `None` where that duty would take the beam
+    /// over the top or the bottom (no limit on that side), NaN if the thrust is not finite
+    /// (nothing holds). Faults are not applied: this is the healthy rig's range.
     pub holdable: [Option<f64>; 2],
 }
 
@@ -54,7 +58,8 @@ impl PitchReach {
     }
 }
 
-/// The tail kicks tried: full tail duty either way for this long from the start, s.
+/// The tail kicks tried: each duty, either way, for each time from the start, then off.
+const KICK_DUTIES: [f64; 3] = [0.25, 0.5, 1.0];
 const KICKS_S: [f64; 5] = [0.25, 0.5, 1.0, 1.5, 2.0];
 
 /// How far one probe took the beam, rad.
@@ -64,16 +69,16 @@ struct Excursion {
     yaw_abs: f64,
 }
 
-/// Where `x0` is probed, and for how long.
+/// Where a truth is probed, and for how long ([`Probing::of`] a scenario).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Probing {
-    pub x0: RateState,
-    pub faults: Faults,
-    pub duration_s: f64,
+    x0: RateState,
+    faults: Faults,
+    duration_s: f64,
     /// The angles are looked at this often, s.
-    pub sample_s: f64,
+    sample_s: f64,
     /// The longest RK4 step, s.
-    pub max_substep_s: f64,
+    max_substep_s: f64,
 }
 
 impl Probing {
@@ -91,7 +96,12 @@ impl Probing {
             pitch: [a.v, a.v],
             yaw_abs: a.h.abs(),
         };
-        let steps = (self.duration_s / self.sample_s).ceil() as usize;
+        // No steps for a period that is not positive (an unvalidated configuration).
+        let steps = if self.sample_s > 0.0 {
+            (self.duration_s / self.sample_s).ceil() as usize
+        } else {
+            0
+        };
         for k in 0..steps {
             let h = if (k as f64) * self.sample_s < kick_s {
                 tail
@@ -100,6 +110,12 @@ impl Probing {
             };
             plant.advance(Axes::new(h, main), self.sample_s);
             let a = plant.state().angle;
+            if !a.is_finite() {
+                // Diverged: as far out as it gets (min/max would skip the NaN).
+                e.pitch = [f64::NEG_INFINITY, f64::INFINITY];
+                e.yaw_abs = f64::INFINITY;
+                break;
+            }
             e.pitch = [e.pitch[0].min(a.v), e.pitch[1].max(a.v)];
             e.yaw_abs = e.yaw_abs.max(a.h.abs());
             if !go_on(&e) {
@@ -111,18 +127,20 @@ impl Probing {
 
     /// How `model` can be kept within `bounds` (|yaw| <= h, |pitch| <= v) from here.
     pub fn reach(&self, model: &Model, bounds: Axes<f64>) -> PitchReach {
-        // Toward each stop: the main rotor alone, else the first kick that keeps both axes in.
-        // (Only the threatened side counts: full duty toward one stop may well end at the
-        // other's level, which a controller would not do.)
+        // Against a swing toward each stop: the main rotor alone, else the first kick that
+        // keeps both angles in. Only that stop's side of the pitch counts: full duty against a
+        // fall may well carry the beam up past the other stop later, which no controller
+        // would let it do.
         let toward = |main: f64, side: usize| -> (f64, Reach) {
             let inside = |e: &Excursion| e.pitch[side].abs() <= bounds.v && e.yaw_abs <= bounds.h;
             let alone = self.run(model, (main, 0.0, 0.0), |_| true);
             if inside(&alone) {
                 return (alone.pitch[side], Reach::MainRotorAlone);
             }
-            let kicked = KICKS_S
+            let kicked = KICK_DUTIES
                 .iter()
-                .flat_map(|&t| [-1.0, 1.0].map(|h| (h, t)))
+                .flat_map(|&d| [-d, d])
+                .flat_map(|h| KICKS_S.map(|t| (h, t)))
                 .any(|(h, t)| inside(&self.run(model, (main, h, t), inside)));
             let reach = if kicked {
                 Reach::WithTailKick
@@ -136,7 +154,14 @@ impl Probing {
         PitchReach {
             reach: up.max(down),
             main_alone: [lowest, highest],
-            holdable: [-1.0, 1.0].map(|u| model.steady_pitch(model.thrust_v(u))),
+            holdable: [-1.0, 1.0].map(|u| {
+                let thrust = model.thrust_v(u);
+                if thrust.is_finite() {
+                    model.steady_pitch(thrust)
+                } else {
+                    Some(f64::NAN)
+                }
+            }),
         }
     }
 }
@@ -172,13 +197,30 @@ pub struct ScenarioReach {
     pub envelope: PitchReach,
     /// [`pitch_reference_range`].
     pub reference_v: [f64; 2],
+    /// What the envelope was probed from, and within which bounds.
+    probed: (Probing, Axes<f64>),
 }
 
 impl ScenarioReach {
-    pub fn of(cfg: &Config, scenario: &Scenario, bounds: Axes<f64>) -> Result<Self, ConfigError> {
+    /// `scenario` against the truth of `cfg` within `bounds` (|yaw| <= h, |pitch| <= v).
+    /// `earlier`, another scenario's result for the same `cfg`, lends its envelope when it was
+    /// probed from the same start within the same bounds (the square and the sine are), which
+    /// halves the cost of a Monte-Carlo sample.
+    pub fn of(
+        cfg: &Config,
+        scenario: &Scenario,
+        bounds: Axes<f64>,
+        earlier: Option<&ScenarioReach>,
+    ) -> Result<Self, ConfigError> {
+        let probed = (Probing::of(cfg, scenario), bounds);
+        let envelope = match earlier {
+            Some(e) if e.probed == probed => e.envelope,
+            _ => probed.0.reach(&cfg.model()?, bounds),
+        };
         Ok(Self {
-            envelope: Probing::of(cfg, scenario).reach(&cfg.model()?, bounds),
+            envelope,
             reference_v: pitch_reference_range(scenario, cfg.loop_.dt()),
+            probed,
         })
     }
 
@@ -219,25 +261,48 @@ mod tests {
         }
     }
 
+    fn tail_heavy(by: f64) -> Params {
+        let nominal = Params::default();
+        Params {
+            m_tr: nominal.m_tr * by,
+            l_t: nominal.l_t * by,
+            ..nominal
+        }
+    }
+
     #[test]
     fn the_nominal_rig_is_kept_within_its_stops_by_the_main_rotor() {
         let r = reach_of(Params::default());
         assert_eq!(r.reach, Reach::MainRotorAlone, "{r:?}");
         assert!(r.holds(0.2) && r.holds(-0.2), "{r:?}");
         // Full up duty from pitch -0.5 at rest: the beam still sinks before it rises.
-        assert!(r.main_alone[0] < -0.5 && r.main_alone[1] >= -0.5, "{r:?}");
+        assert!((-1.2..-0.5).contains(&r.main_alone[0]), "{r:?}");
     }
 
     /// A nose-heavy beam falls past the lower stop under full main duty (the rotor's lag is
-    /// longer than the fall), and no tail kick that keeps the yaw inside saves it.
+    /// longer than the fall); a little heavier than that, a tail kick still saves it, which
+    /// turns the beam in yaw but keeps it inside; heavier still, nothing probed does.
     #[test]
-    fn a_nose_heavy_beam_is_beyond_reach() {
+    fn a_nose_heavy_beam_needs_a_tail_kick_then_is_beyond_reach() {
         let r = reach_of(nose_heavy(1.03));
         assert_eq!(r.reach, Reach::MainRotorAlone, "{r:?}");
-        let r = reach_of(nose_heavy(1.1));
+        let r = reach_of(nose_heavy(1.06));
         assert!(r.main_alone[0] < -1.2, "{r:?}");
+        assert_eq!(r.reach, Reach::WithTailKick, "{r:?}");
+        let r = reach_of(nose_heavy(1.12));
         assert_eq!(r.reach, Reach::Beyond, "{r:?}");
         assert!(!r.holds(0.2), "{r:?}");
+    }
+
+    /// The other stop: a tail-heavy beam rises past it under full down duty.
+    #[test]
+    fn a_tail_heavy_beam_rises_past_the_upper_stop() {
+        let r = reach_of(tail_heavy(1.1));
+        assert_eq!(r.reach, Reach::MainRotorAlone, "{r:?}");
+        let r = reach_of(tail_heavy(1.3));
+        assert!(r.main_alone[1] > 1.2, "{r:?}");
+        assert_ne!(r.reach, Reach::MainRotorAlone, "{r:?}");
+        assert!(!r.holds(-0.2), "{r:?}");
     }
 
     #[test]
@@ -259,9 +324,39 @@ mod tests {
     fn the_paper_square_wave_is_within_the_nominal_rigs_reach() {
         let cfg = Config::default();
         let scenario = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
-        let r = ScenarioReach::of(&cfg, &scenario, STOPS).unwrap();
+        let r = ScenarioReach::of(&cfg, &scenario, STOPS, None).unwrap();
         assert_eq!(r.reference_v, [-0.2, 0.2]);
         assert_eq!(r.envelope.reach, Reach::MainRotorAlone);
         assert!(r.holds_reference(), "{r:?}");
+        // The sine of the same amplitude, probed from the same start: the square's envelope
+        // is lent, and the same range is found by sampling.
+        let sine = Scenario::new(ScenarioName::Sine, &cfg.model().unwrap());
+        let s = ScenarioReach::of(&cfg, &sine, STOPS, Some(&r)).unwrap();
+        assert_eq!(s.envelope, r.envelope);
+        assert!((s.reference_v[0] + 0.2).abs() < 1e-9 && (s.reference_v[1] - 0.2).abs() < 1e-9);
+    }
+
+    /// A truth that cannot rest at the square's +0.2 rad does not hold its reference.
+    #[test]
+    fn a_heavy_nose_does_not_hold_the_square() {
+        let cfg = Config {
+            plant: nose_heavy(1.12),
+            ..Config::default()
+        };
+        let scenario = Scenario::new(ScenarioName::Square, &cfg.model().unwrap());
+        let r = ScenarioReach::of(&cfg, &scenario, STOPS, None).unwrap();
+        assert!(!r.holds_reference(), "{r:?}");
+    }
+
+    /// A diverging model is outside, not a quiet NaN that every comparison lets through.
+    #[test]
+    fn a_diverged_probe_is_outside() {
+        let mut probing = Probing::of(
+            &Config::default(),
+            &Scenario::new(ScenarioName::Square, &Config::default().model().unwrap()),
+        );
+        probing.x0.rate.v = f64::NAN;
+        let r = probing.reach(&Config::default().model().unwrap(), STOPS);
+        assert_eq!(r.reach, Reach::Beyond, "{r:?}");
     }
 }

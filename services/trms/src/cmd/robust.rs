@@ -25,7 +25,7 @@ use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::params::{Params, ParamsOverride};
-use trms_core::reach::{pitch_reference_range, PitchReach, Probing, Reach, ScenarioReach};
+use trms_core::reach::{Reach, ScenarioReach};
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::Axes;
 
@@ -159,10 +159,11 @@ struct ErrorIndex {
     sine: Axis,
 }
 
-/// The fractions over the feasible samples only.
+/// What the physics allows ([`Physics`]), and how the law did where it allows it. A fraction
+/// of an empty set is null.
 #[derive(Serialize)]
 struct Feasible {
-    /// Of all samples.
+    /// Of all samples: the feasible ones.
     fraction: f64,
     /// Of all samples: some probe keeps the beam within the bounds from the start.
     within_reach_fraction: f64,
@@ -170,12 +171,12 @@ struct Feasible {
     main_rotor_alone_fraction: f64,
     /// Of all samples: the beam can rest at the references' ends.
     holds_reference_fraction: f64,
-    /// Of the samples within reach (whether or not they hold the references).
-    bounded_within_reach_fraction: f64,
-    /// Of the feasible samples.
-    bounded_fraction: f64,
-    /// Of the feasible samples.
-    beats_pid_fraction: f64,
+    /// Bounded, of the samples within reach (whether or not they hold the references).
+    bounded_within_reach_fraction: Option<f64>,
+    /// Bounded, of the feasible samples.
+    bounded_fraction: Option<f64>,
+    /// Beats the PID, of the feasible samples.
+    beats_pid_fraction: Option<f64>,
     /// H + V error index over the feasible samples (null if there is none).
     sum: Option<ScenarioSums>,
 }
@@ -188,17 +189,15 @@ struct ScenarioSums {
 
 impl Feasible {
     fn of(samples: &[Sample]) -> Self {
-        let share = |n: usize, of: usize| if of == 0 { 0.0 } else { n as f64 / of as f64 };
+        let share = |n: usize, of: usize| (of > 0).then(|| n as f64 / of as f64);
         let count = |f: &dyn Fn(&Sample) -> bool| samples.iter().filter(|s| f(s)).count();
+        let of_all = |n: usize| n as f64 / samples.len().max(1) as f64;
         let feasible = count(&|s| s.physics.feasible());
         Self {
-            fraction: share(feasible, samples.len()),
-            within_reach_fraction: share(count(&|s| s.physics.within_reach()), samples.len()),
-            main_rotor_alone_fraction: share(
-                count(&|s| s.physics.reach == Reach::MainRotorAlone),
-                samples.len(),
-            ),
-            holds_reference_fraction: share(count(&|s| s.physics.holds_reference), samples.len()),
+            fraction: of_all(feasible),
+            within_reach_fraction: of_all(count(&|s| s.physics.within_reach())),
+            main_rotor_alone_fraction: of_all(count(&|s| s.physics.reach == Reach::MainRotorAlone)),
+            holds_reference_fraction: of_all(count(&|s| s.physics.holds_reference)),
             bounded_within_reach_fraction: share(
                 count(&|s| s.physics.within_reach() && s.bounded),
                 count(&|s| s.physics.within_reach()),
@@ -260,21 +259,12 @@ fn physics(cfg: &Config) -> anyhow::Result<Physics> {
         reach: Reach::MainRotorAlone,
         holds_reference: true,
     };
-    let mut probed: Option<(Probing, PitchReach)> = None;
+    let mut earlier: Option<ScenarioReach> = None;
     for sc in SCENARIOS {
-        let scenario = Scenario::new(sc, &model);
-        let probing = Probing::of(cfg, &scenario);
-        let envelope = match probed {
-            Some((seen, r)) if seen == probing => r,
-            _ => probing.reach(&model, bounds),
-        };
-        probed = Some((probing, envelope));
-        let r = ScenarioReach {
-            envelope,
-            reference_v: pitch_reference_range(&scenario, cfg.loop_.dt()),
-        };
-        p.reach = p.reach.max(envelope.reach);
+        let r = ScenarioReach::of(cfg, &Scenario::new(sc, &model), bounds, earlier.as_ref())?;
+        p.reach = p.reach.max(r.envelope.reach);
         p.holds_reference &= r.holds_reference();
+        earlier = Some(r);
     }
     Ok(p)
 }
@@ -415,18 +405,19 @@ fn print_human(r: &Report) {
         r.wall_time_s
     );
     let f = &r.feasible;
+    let pct = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{:.1} %", x * 100.0));
     println!(
-        "  physics: within reach {:.1} % (by the main rotor alone {:.1} %), of those bounded {:.1} %; holds the references {:.1} %",
+        "  physics: within the probes' reach {:.1} % (by the main rotor alone {:.1} %), of those bounded {}; holds the references {:.1} %",
         f.within_reach_fraction * 100.0,
         f.main_rotor_alone_fraction * 100.0,
-        f.bounded_within_reach_fraction * 100.0,
+        pct(f.bounded_within_reach_fraction),
         f.holds_reference_fraction * 100.0,
     );
     println!(
-        "  feasible (both) {:.1} %: of those, bounded {:.1} %, beats PID {:.1} %{}",
+        "  feasible (both) {:.1} %: of those, bounded {}, beats PID {}{}",
         f.fraction * 100.0,
-        f.bounded_fraction * 100.0,
-        f.beats_pid_fraction * 100.0,
+        pct(f.bounded_fraction),
+        pct(f.beats_pid_fraction),
         f.sum.as_ref().map_or(String::new(), |s| format!(
             ", H+V p90 square {:.1}, sine {:.1}",
             s.square.p90, s.sine.p90
