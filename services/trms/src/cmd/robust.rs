@@ -11,6 +11,10 @@
 //! sets `[model]` to each sample's truth instead, for both laws (the PID's gravity
 //! feed-forward uses it too) and the observer: the same truths without the mismatch, which
 //! separates what the mismatch costs from what the law cannot do from the scenarios' start.
+//! Each truth is also probed ([`trms_core::reach`]): can some probed duty keep it within the
+//! bounds from the start, and can it rest at the references? The report's `feasible` object
+//! gives the law's figures over the samples where both hold, so that a truth no probe could
+//! save does not count against the law.
 
 use super::sim::simulate;
 use super::{load_config, par_map};
@@ -111,7 +115,7 @@ struct Sample {
     pid: [f64; 4],
     bounded: bool,
     beats_pid: bool,
-    /// The truth's physics allows both scenarios: see [`Physics`].
+    /// What the truth's physics allows on both scenarios.
     physics: Physics,
 }
 
