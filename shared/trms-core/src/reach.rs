@@ -82,6 +82,19 @@ pub struct Probing {
 }
 
 impl Probing {
+    /// The start of `scenario` with the truth of `cfg` (its faults over `cfg`'s, the plant's
+    /// sub-step, the angles looked at every control period).
+    pub fn of(cfg: &Config, scenario: &Scenario) -> Self {
+        let dt = cfg.loop_.dt();
+        Self {
+            x0: scenario.x0,
+            faults: scenario.faults.overlay(&cfg.faults),
+            duration_s: scenario.duration_s,
+            sample_s: dt,
+            max_substep_s: dt / f64::from(cfg.loop_.plant_substeps),
+        }
+    }
+
     /// Main duty `main` throughout, tail duty `tail` for the first `kick_s`, then 0; ends as
     /// soon as `go_on` says no (the probe has failed: the rest would not change that).
     fn run(
@@ -166,24 +179,14 @@ impl Probing {
     }
 }
 
-impl Probing {
-    /// The start of `scenario` with the truth of `cfg` (its faults over `cfg`'s, the plant's
-    /// sub-step, the angles looked at every control period).
-    pub fn of(cfg: &Config, scenario: &Scenario) -> Self {
-        let dt = cfg.loop_.dt();
-        Self {
-            x0: scenario.x0,
-            faults: scenario.faults.overlay(&cfg.faults),
-            duration_s: scenario.duration_s,
-            sample_s: dt,
-            max_substep_s: dt / f64::from(cfg.loop_.plant_substeps),
-        }
-    }
-}
-
 /// Lowest and highest raw pitch reference of `scenario`, sampled every `dt`, rad.
 pub fn pitch_reference_range(scenario: &Scenario, dt: f64) -> [f64; 2] {
-    let ticks = (scenario.duration_s / dt).ceil() as usize;
+    // Only t = 0 for a period that is not positive (an unvalidated configuration).
+    let ticks = if dt > 0.0 {
+        (scenario.duration_s / dt).ceil() as usize
+    } else {
+        0
+    };
     (0..=ticks)
         .map(|k| scenario.shape.raw(k as f64 * dt).v)
         .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
