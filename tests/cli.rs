@@ -413,6 +413,70 @@ fn robust_model_truth_gives_the_controller_the_truth() {
     );
 }
 
+/// Pitch every 10 ms for 50 s of constant main duty `duty` (tail off) from `x0`, by `trms sim
+/// --open-loop` on `cfg`'s truth.
+fn open_loop_pitch(dir: &Scratch, cfg: &std::path::Path, duty: f64, x0: &str) -> Vec<f64> {
+    let tag = format!("{}-{duty}-{x0}", cfg.file_stem().unwrap().to_string_lossy());
+    let inputs = dir.path(&format!("duty-{tag}.csv"));
+    let mut text = String::from("t,U_h,U_v\n");
+    for k in 0..=5000 {
+        text += &format!("{},0,{duty}\n", k as f64 * 0.01);
+    }
+    std::fs::write(&inputs, text).unwrap();
+    let states = dir.path(&format!("states-{tag}.csv"));
+    let o = trms(&[
+        "sim",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--open-loop",
+        inputs.to_str().unwrap(),
+        "--x0",
+        x0,
+        "--out",
+        states.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut rd = csv::Reader::from_path(&states).unwrap();
+    rd.records()
+        .map(|r| r.unwrap()[2].parse().unwrap())
+        .collect()
+}
+
+/// The `level_duty` column is the main duty that rests the truth's beam level: held from a
+/// level start with the rotor already there, the beam stays level; where the column is empty,
+/// no duty in [-1, 1] does.
+#[test]
+fn robust_level_duty_rests_the_truth_level() {
+    let dir = Scratch::new("robust-level");
+    let run = RobustRun::new(&dir, 3);
+    // Seed 1: sample 2 needs the main rotor reversed, sample 1 more than full duty.
+    let duty: f64 = run.get(2, "level_duty").parse().unwrap();
+    assert!((-1.0..0.0).contains(&duty), "{duty}");
+    let cfg = robust_sample_config(&dir, 2);
+    let pitch = open_loop_pitch(&dir, &cfg, duty, &format!("0,0,0,0,0,{duty}"));
+    let drift = pitch.iter().fold(0.0_f64, |m, a| m.max(a.abs()));
+    assert!(drift < 0.01, "sample 2 drifts {drift} rad from level");
+    assert_eq!(run.get(1, "level_duty"), "");
+    let cfg = robust_sample_config(&dir, 1);
+    // Where the beam settles under a constant duty: the mean of the last 10 s.
+    let settled = |duty: f64| {
+        let pitch = open_loop_pitch(&dir, &cfg, duty, &format!("0,0,0,0,0,{duty}"));
+        let tail = &pitch[pitch.len() - 1000..];
+        tail.iter().sum::<f64>() / tail.len() as f64
+    };
+    // No duty in [-1, 1] rests it: it settles above level even under full reverse duty (a
+    // tail-heavy beam) or below even under full duty.
+    let (reversed, full) = (settled(-1.0), settled(1.0));
+    assert!(
+        reversed > 0.0 || full < 0.0,
+        "sample 1 settles at {reversed} and {full}"
+    );
+    // The JSON's bands count every sample once.
+    let bands = run.printed["feasible"]["by_level_duty"].as_array().unwrap();
+    let counted: u64 = bands.iter().map(|b| b["samples"].as_u64().unwrap()).sum();
+    assert_eq!(counted, 3);
+}
+
 /// `trms robust` tells the truths its physics probes cannot keep within the stops from those
 /// a controller is to blame for, and counts the feasible ones apart. Checked here against
 /// `trms sim --open-loop`: full main duty against the swing from the first tick (tail off)
@@ -422,34 +486,10 @@ fn robust_tells_what_physics_forbids_from_what_the_law_failed() {
     let dir = Scratch::new("robust-reach");
     let run = RobustRun::new(&dir, 5);
     let flag = |i: usize, name: &str| run.get(i, name).parse::<bool>().unwrap();
-    // The extremes of sample i's pitch under full main duty up and down, by `trms sim`.
+    // The extremes of sample i's pitch under full main duty up and down, from the start.
     let extremes = |i: usize| -> (f64, f64) {
         let cfg = robust_sample_config(&dir, i);
-        let run = |duty: f64| -> Vec<f64> {
-            let inputs = dir.path(&format!("duty-{i}-{duty}.csv"));
-            let mut text = String::from("t,U_h,U_v\n");
-            for k in 0..=5000 {
-                text += &format!("{},0,{duty}\n", k as f64 * 0.01);
-            }
-            std::fs::write(&inputs, text).unwrap();
-            let states = dir.path(&format!("states-{i}-{duty}.csv"));
-            let o = trms(&[
-                "sim",
-                "--config",
-                cfg.to_str().unwrap(),
-                "--open-loop",
-                inputs.to_str().unwrap(),
-                "--x0",
-                "0,-0.5,0,0,0,0",
-                "--out",
-                states.to_str().unwrap(),
-            ]);
-            assert!(o.status.success(), "{}", stderr(&o));
-            let mut rd = csv::Reader::from_path(&states).unwrap();
-            rd.records()
-                .map(|r| r.unwrap()[2].parse().unwrap())
-                .collect()
-        };
+        let run = |duty: f64| open_loop_pitch(&dir, &cfg, duty, "0,-0.5,0,0,0,0");
         let lowest = run(1.0).into_iter().fold(f64::MAX, f64::min);
         let highest = run(-1.0).into_iter().fold(f64::MIN, f64::max);
         (lowest, highest)

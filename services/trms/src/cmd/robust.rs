@@ -127,6 +127,8 @@ struct Physics {
     reach: Reach,
     /// The beam can rest at both ends of the pitch reference with |duty| <= 1.
     holds_reference: bool,
+    /// [`trms_core::reach::PitchReach::level_duty`].
+    level_duty: Option<f64>,
 }
 
 impl Physics {
@@ -183,12 +185,94 @@ struct Feasible {
     beats_pid_fraction: Option<f64>,
     /// H + V error index over the feasible samples (null if there is none).
     sum: Option<ScenarioSums>,
+    /// The samples by the main duty that rests their truth level, lowest first, then those
+    /// that no |duty| <= 1 rests level.
+    by_level_duty: Vec<LevelDutyBand>,
+}
+
+/// Where [`Feasible::by_level_duty`] cuts: the model's own level duty is 0.81, and near 0 the
+/// thrust map is flattest (a truth hovering there must cross it to move).
+const LEVEL_DUTY_EDGES: [f64; 6] = [-1.0, 0.0, 0.3, 0.6, 0.9, 1.0];
+
+#[derive(Serialize)]
+struct LevelDutyBand {
+    /// `[from, to)` (the last band closed at 1); null for the truths no |duty| <= 1 rests
+    /// level.
+    level_duty: Option<[f64; 2]>,
+    samples: usize,
+    feasible: usize,
+    /// Bounded, of the band's feasible samples.
+    bounded_fraction: Option<f64>,
+    /// Beats the PID, of the band's feasible samples.
+    beats_pid_fraction: Option<f64>,
+    /// H + V over the band's feasible samples.
+    sum: Option<ScenarioSums>,
+}
+
+impl LevelDutyBand {
+    fn all(samples: &[Sample]) -> Vec<Self> {
+        let last = LEVEL_DUTY_EDGES.len() - 2;
+        let mut bands: Vec<Self> = LEVEL_DUTY_EDGES
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let inside = |d: f64| (w[0]..w[1]).contains(&d) || (i == last && d == w[1]);
+                let of: Vec<&Sample> = samples
+                    .iter()
+                    .filter(|s| s.physics.level_duty.is_some_and(inside))
+                    .collect();
+                Self::of(Some([w[0], w[1]]), &of)
+            })
+            .collect();
+        let none: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| s.physics.level_duty.is_none())
+            .collect();
+        bands.push(Self::of(None, &none));
+        bands
+    }
+
+    fn of(level_duty: Option<[f64; 2]>, samples: &[&Sample]) -> Self {
+        let feasible: Vec<&Sample> = samples
+            .iter()
+            .copied()
+            .filter(|s| s.physics.feasible())
+            .collect();
+        let share = |f: fn(&Sample) -> bool| {
+            (!feasible.is_empty())
+                .then(|| feasible.iter().filter(|s| f(s)).count() as f64 / feasible.len() as f64)
+        };
+        Self {
+            level_duty,
+            samples: samples.len(),
+            feasible: feasible.len(),
+            bounded_fraction: share(|s| s.bounded),
+            beats_pid_fraction: share(|s| s.beats_pid),
+            sum: ScenarioSums::of(&feasible),
+        }
+    }
 }
 
 #[derive(Serialize)]
 struct ScenarioSums {
     square: Percentiles,
     sine: Percentiles,
+}
+
+impl ScenarioSums {
+    /// H + V percentiles of `samples`; `None` if there is none.
+    fn of(samples: &[&Sample]) -> Option<Self> {
+        let sums = |j: usize| {
+            samples
+                .iter()
+                .map(|s| s.law[2 * j] + s.law[2 * j + 1])
+                .collect()
+        };
+        (!samples.is_empty()).then(|| Self {
+            square: percentiles(sums(0)),
+            sine: percentiles(sums(1)),
+        })
+    }
 }
 
 impl Feasible {
@@ -208,19 +292,13 @@ impl Feasible {
             ),
             bounded_fraction: share(count(&|s| s.physics.feasible() && s.bounded), feasible),
             beats_pid_fraction: share(count(&|s| s.physics.feasible() && s.beats_pid), feasible),
-            sum: (feasible > 0).then(|| {
-                let sums = |j: usize| {
-                    samples
-                        .iter()
-                        .filter(|s| s.physics.feasible())
-                        .map(|s| s.law[2 * j] + s.law[2 * j + 1])
-                        .collect()
-                };
-                ScenarioSums {
-                    square: percentiles(sums(0)),
-                    sine: percentiles(sums(1)),
-                }
-            }),
+            sum: ScenarioSums::of(
+                &samples
+                    .iter()
+                    .filter(|s| s.physics.feasible())
+                    .collect::<Vec<_>>(),
+            ),
+            by_level_duty: LevelDutyBand::all(samples),
         }
     }
 }
@@ -262,12 +340,14 @@ fn physics(cfg: &Config) -> anyhow::Result<Physics> {
     let mut p = Physics {
         reach: Reach::MainRotorAlone,
         holds_reference: true,
+        level_duty: None,
     };
     let mut earlier: Option<ScenarioReach> = None;
     for sc in SCENARIOS {
         let r = ScenarioReach::of(cfg, &Scenario::new(sc, &model), bounds, earlier.as_ref())?;
         p.reach = p.reach.max(r.envelope.reach);
         p.holds_reference &= r.holds_reference();
+        p.level_duty = r.envelope.level_duty;
         earlier = Some(r);
     }
     Ok(p)
@@ -427,6 +507,23 @@ fn print_human(r: &Report) {
             s.square.p90, s.sine.p90
         )),
     );
+    println!("  by the main duty that rests the truth level (the model's: 0.81):");
+    for b in &f.by_level_duty {
+        let band = b.level_duty.map_or("none <= 1 ".to_string(), |[lo, hi]| {
+            format!("{lo:+.1}..{hi:+.1}")
+        });
+        println!(
+            "    {band}: {:3} samples, {:3} feasible; of those bounded {}, beats PID {}{}",
+            b.samples,
+            b.feasible,
+            pct(b.bounded_fraction),
+            pct(b.beats_pid_fraction),
+            b.sum.as_ref().map_or(String::new(), |s| format!(
+                ", H+V p50 / p90 square {:.0} / {:.0}, sine {:.0} / {:.0}",
+                s.square.p50, s.square.p90, s.sine.p50, s.sine.p90
+            )),
+        );
+    }
     for (name, a) in [
         ("square", &r.error_index.square),
         ("sine", &r.error_index.sine),
@@ -473,7 +570,16 @@ fn write_out(
             header.push(format!("{who}_{c}"));
         }
     }
-    header.extend(["bounded", "beats_pid", "reach", "holds_reference"].map(String::from));
+    header.extend(
+        [
+            "bounded",
+            "beats_pid",
+            "reach",
+            "holds_reference",
+            "level_duty",
+        ]
+        .map(String::from),
+    );
     w.write_record(&header)?;
     for ((_, _, factors), s) in configs.iter().zip(samples) {
         let mut rec: Vec<String> = vec![s.index.to_string()];
@@ -486,6 +592,10 @@ fn write_out(
                 .chain([
                     reach_name(s.physics.reach).to_string(),
                     s.physics.holds_reference.to_string(),
+                    // Empty where no |duty| <= 1 rests the truth level.
+                    s.physics
+                        .level_duty
+                        .map_or(String::new(), |d| format!("{d:.4}")),
                 ]),
         );
         w.write_record(&rec)?;
