@@ -258,12 +258,18 @@ impl Config {
         positive_axes("smdo_smc.k2", s.k2)?;
         positive_axes("smdo_smc.k3", s.k3)?;
         positive_axes("smdo_smc.delta1_lipschitz", s.delta1_lipschitz)?;
-        if !(s.cross_weight.is_finite() && s.cross_weight >= 0.0) {
-            return Err(invalid(
-                "smdo_smc.cross_weight",
-                "must be a non-negative number",
-            ));
+        for (key, v) in [
+            ("smdo_smc.cross_weight", s.cross_weight),
+            ("smdo_smc.reaction_decoupling_s", s.reaction_decoupling_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(key, "must be a non-negative number"));
+            }
         }
+        positive(
+            "smdo_smc.reaction_decoupling_fade_rad",
+            s.reaction_decoupling_fade_rad,
+        )?;
         let p = &self.pid;
         for (key, v) in [("pid.kp", p.kp), ("pid.ki", p.ki), ("pid.kd", p.kd)] {
             if !(v.is_finite() && v.h >= 0.0 && v.v >= 0.0) {
@@ -462,6 +468,14 @@ mod tests {
             (
                 "[actuator]\nduty_max = { h = 1.5, v = 1.0 }\n",
                 "actuator (h)",
+            ),
+            (
+                "[smdo_smc]\nreaction_decoupling_s = -1\n",
+                "smdo_smc.reaction_decoupling_s",
+            ),
+            (
+                "[smdo_smc]\nreaction_decoupling_fade_rad = 0\n",
+                "smdo_smc.reaction_decoupling_fade_rad",
             ),
             (
                 "[faults.main_thrust_loss]\nloss = 1.5\nstart_s = 1\n",

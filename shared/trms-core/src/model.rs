@@ -190,6 +190,17 @@ impl Model {
         )
     }
 
+    /// The share of the angle rates that the rotors' spin gives (the rotor terms of
+    /// [`Model::rates`]): the main rotor's in yaw, the tail rotor's in pitch, rad/s.
+    #[inline]
+    pub fn reaction_rate(&self, pitch: f64, rotor: Axes<f64>) -> Axes<f64> {
+        self.rates(&MomentumState {
+            angle: Axes::new(0.0, pitch),
+            momentum: Axes::splat(0.0),
+            rotor,
+        })
+    }
+
     /// Angular rates from momenta (paper eq. 4).
     #[inline]
     pub fn rates(&self, x: &MomentumState) -> Axes<f64> {

@@ -76,6 +76,11 @@ impl Default for ObserverConfig {
             rate_observer_bandwidth_rad_s: Axes::splat(3.0),
             model_rotor_reaction: true,
             smdo_gamma_s: Axes::new(1.91, 0.15),
+            // Pitch 6 (the paper's tuning: 2.73): with the model nominal, a truth that rests
+            // level with the main rotor reversed differs from it by more than 2.73 rad/s^2,
+            // and the SMDO, whose estimate cannot exceed K1, left the plan predicting a fall
+            // that did not come (`trms robust`, docs/control.md).
+            smdo_k1: Axes::new(0.69, 6.0),
             ..Self::paper()
         }
     }

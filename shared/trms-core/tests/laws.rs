@@ -131,3 +131,71 @@ fn the_pid_is_its_formula() {
     let want = cfg.kp.v * 0.2 + cfg.ki.v * 0.2 * 0.999;
     assert!((c.duty.v - want).abs() < 1e-9, "{} vs {want}", c.duty.v);
 }
+
+/// With a plan, the rotors' reaction rates where they depart from the plan's are left out of
+/// the rate error at first and answered in full once the departure has lasted several time
+/// constants; a beam the plan has lost (angle error at the fade) gets no decoupling.
+#[test]
+fn the_reactions_fast_kicks_are_left_out_of_the_rate_error() {
+    let m = Model::default();
+    let on_cfg = SmdoSmcConfig::default();
+    assert!(on_cfg.reaction_decoupling_s > 0.0, "on by default");
+    let off_cfg = SmdoSmcConfig {
+        reaction_decoupling_s: 0.0,
+        ..on_cfg
+    };
+    let law = |cfg| SmdoSmc::new(m, ActuatorLimits::default(), cfg, 1e-3).unwrap();
+    let rotor = Axes::new(0.1, 0.8);
+    let plan = PlanSample {
+        angle: Axes::new(0.1, -0.1),
+        rate: Axes::new(0.02, 0.01),
+        rotor,
+        thrust: m.thrust(rotor),
+        ..Default::default()
+    };
+    let r = RefSample {
+        raw: plan.angle,
+        pos: plan.angle,
+        vel: plan.rate,
+        acc: plan.accel,
+    };
+    // The tail rotor spins faster than planned: its speed adds to the pitch rate (eq. 4).
+    let fast = Axes::new(rotor.h + 0.3, rotor.v);
+    let kick = m.reaction_rate(plan.angle.v, fast) - m.reaction_rate(plan.angle.v, rotor);
+    assert!(kick.v.abs() > 0.05 && kick.h == 0.0, "{kick:?}");
+    let kicked = |angle: Axes<f64>| est(angle, plan.rate + kick, fast);
+    let (mut on, mut off) = (law(on_cfg), law(off_cfg));
+    let on_plan = est(plan.angle, plan.rate, rotor);
+    on.reset(&on_plan, &r, Some(&plan));
+    off.reset(&on_plan, &r, Some(&plan));
+    let (a, b) = (
+        on.step(&kicked(plan.angle), &r, Some(&plan)),
+        off.step(&kicked(plan.angle), &r, Some(&plan)),
+    );
+    assert!((b.surface.v + kick.v).abs() < 1e-12, "{:?}", b.surface);
+    assert!(a.surface.v.abs() < 1e-3 * kick.v.abs(), "{:?}", a.surface);
+    // Five time constants on, the departure is answered (within e^-5).
+    let ticks = (5.0 * on_cfg.reaction_decoupling_s / 1e-3) as usize;
+    let (mut a, mut b) = (a, b);
+    for _ in 0..ticks {
+        a = on.step(&kicked(plan.angle), &r, Some(&plan));
+        b = off.step(&kicked(plan.angle), &r, Some(&plan));
+    }
+    assert!(
+        (a.surface.v - b.surface.v).abs() < 0.01 * kick.v.abs(),
+        "{:?} vs {:?}",
+        a.surface,
+        b.surface
+    );
+    // A beam the plan has lost by the fade angle: no decoupling at all.
+    let (mut on, mut off) = (law(on_cfg), law(off_cfg));
+    on.reset(&on_plan, &r, Some(&plan));
+    off.reset(&on_plan, &r, Some(&plan));
+    let lost = plan.angle - Axes::new(0.0, on_cfg.reaction_decoupling_fade_rad);
+    let (a, b) = (
+        on.step(&kicked(lost), &r, Some(&plan)),
+        off.step(&kicked(lost), &r, Some(&plan)),
+    );
+    assert_eq!(a.surface, b.surface);
+    assert_eq!(a.duty, b.duty);
+}

@@ -15,6 +15,8 @@
 //!   pushes (conditional integration: the anti-windup).
 //! - `J1` is evaluated inside the monotone duty range and bounded below; `cos(pitch)` in
 //!   `g1` is bounded below, so nothing divides by zero.
+//! - With a plan, the fast part of the rotors' reaction rates, where they depart from the
+//!   plan's, is kept out of the rate error (see [`SmdoSmcConfig::reaction_decoupling_s`]).
 
 use super::backstepping::{Backstepping, BacksteppingGains, Delta1Derivative};
 use super::{integrate_unless_saturated, saturation, ActuatorLimits, Command, ThrustMap};
@@ -45,6 +47,21 @@ pub struct SmdoSmcConfig {
     pub delta1_derivative: Delta1Derivative,
     /// Bandwidth of the linear derivative filter, rad/s.
     pub delta1_filter_rad_s: Axes<f64>,
+    /// Time constant of the high-pass through which the rotors' reaction rates, less the
+    /// plan's, are taken out of the rate error, s (0 = off; only with a plan).
+    ///
+    /// Each rotor's spin moves the other axis at once (eq. 4: the main rotor's speed is in
+    /// the yaw rate, the tail rotor's in the pitch rate). On a rig that rests level near zero
+    /// main thrust, where the thrust map is flattest, the main duty swings wide for little
+    /// thrust; the yaw rate jumps with the main rotor's speed, the tail answers, and the tail's
+    /// speed kicks the pitch rate in turn: a bang-bang limit cycle through both reactions,
+    /// which `trms robust` found on most truths the law lost (docs/control.md). Answering
+    /// only the slow part of those kicks breaks the cycle; slow departures from the plan
+    /// still count in full, and the angles they move are fed back as before.
+    pub reaction_decoupling_s: f64,
+    /// The decoupling fades out as the larger angle error from the plan grows to this, rad:
+    /// a beam the plan has lost is moving, and the law must fight all of it.
+    pub reaction_decoupling_fade_rad: f64,
 }
 
 impl Default for SmdoSmcConfig {
@@ -61,6 +78,8 @@ impl Default for SmdoSmcConfig {
             k3: Axes::splat(3.0),
             delta1_derivative: Delta1Derivative::Linear,
             delta1_filter_rad_s: Axes::splat(5.0),
+            reaction_decoupling_s: 3.0,
+            reaction_decoupling_fade_rad: 0.3,
             ..Self::paper()
         }
     }
@@ -79,6 +98,8 @@ impl SmdoSmcConfig {
             clip_delta1: true,
             delta1_derivative: Delta1Derivative::Levant,
             delta1_filter_rad_s: Axes::splat(5.0),
+            reaction_decoupling_s: 0.0,
+            reaction_decoupling_fade_rad: 0.3,
         }
     }
 }
@@ -92,6 +113,8 @@ pub struct SmdoSmc {
     int_e: Axes<f64>,
     /// `e'(0) + 2 Lambda e(0)`, subtracted so that sigma(0) = 0.
     sigma_offset: Axes<f64>,
+    /// The reaction rates' departure from the plan's, low-passed (the part still answered).
+    reaction_slow: Axes<f64>,
 }
 
 impl SmdoSmc {
@@ -116,12 +139,14 @@ impl SmdoSmc {
             dt,
             int_e: Axes::splat(0.0),
             sigma_offset: Axes::splat(0.0),
+            reaction_slow: Axes::splat(0.0),
         })
     }
 
     pub fn reset(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
+        self.reaction_slow = self.reaction_departure(est, plan);
         self.int_e = Axes::splat(0.0);
         self.sigma_offset = ed + self.cfg.lambda * e * 2.0;
         let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0), plan);
@@ -162,12 +187,45 @@ impl SmdoSmc {
         }
     }
 
+    /// The rotors' reaction rates at the estimate less the plan's (zero without a plan).
+    #[inline]
+    fn reaction_departure(&self, est: &Estimate, plan: Option<&PlanSample>) -> Axes<f64> {
+        match plan {
+            Some(p) => {
+                let m = &self.model;
+                m.reaction_rate(est.angle.v, est.rotor) - m.reaction_rate(p.angle.v, p.rotor)
+            }
+            None => Axes::splat(0.0),
+        }
+    }
+
+    /// The fast part of the reaction rates' departure from the plan, faded out by the angle
+    /// error `e`: what the rate error leaves out ([`SmdoSmcConfig::reaction_decoupling_s`]).
+    #[inline]
+    fn reaction_kick(
+        &mut self,
+        est: &Estimate,
+        plan: Option<&PlanSample>,
+        e: Axes<f64>,
+    ) -> Axes<f64> {
+        let tau = self.cfg.reaction_decoupling_s;
+        if tau <= 0.0 || plan.is_none() {
+            return Axes::splat(0.0);
+        }
+        let departure = self.reaction_departure(est, plan);
+        self.reaction_slow =
+            self.reaction_slow + (departure - self.reaction_slow) * (self.dt / tau).min(1.0);
+        let lost = e.h.abs().max(e.v.abs()) / self.cfg.reaction_decoupling_fade_rad;
+        (departure - self.reaction_slow) * (1.0 - lost).clamp(0.0, 1.0)
+    }
+
     /// One tick; with a plan, `r` is the plan's state and its thrust is fed forward.
     #[inline]
     pub fn step(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) -> Command {
         let lam = self.cfg.lambda;
         let e = r.pos - est.angle;
-        let ed = r.vel - est.rate;
+        // The rate error less the reactions' fast kicks (their share of `est.rate`).
+        let ed = r.vel - est.rate + self.reaction_kick(est, plan, e);
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
         let delta1 = self.virtual_control(est, r, e, ed, sigma, plan);
         let duty = self
