@@ -191,14 +191,14 @@ impl Model {
     }
 
     /// The share of the angle rates that the rotors' spin gives (the rotor terms of
-    /// [`Model::rates`]): the main rotor's in yaw, the tail rotor's in pitch, rad/s.
+    /// [`Model::rates`]): the main rotor's in yaw, the tail rotor's in pitch, rad/s. One
+    /// `sin_cos` for both the inertia and the projection: a control law calls it every tick.
     #[inline]
     pub fn reaction_rate(&self, pitch: f64, rotor: Axes<f64>) -> Axes<f64> {
-        self.rates(&MomentumState {
-            angle: Axes::new(0.0, pitch),
-            momentum: Axes::splat(0.0),
-            rotor,
-        })
+        let w = self.rotor_speed(rotor);
+        let (s, c) = pitch.sin_cos();
+        let j_h = self.d * s * s + self.e * c * c + self.f;
+        Axes::new(self.p.j_mr * w.v * c / j_h, self.p.j_tr * w.h / self.j_v)
     }
 
     /// Angular rates from momenta (paper eq. 4).
@@ -410,6 +410,27 @@ mod tests {
 
     fn close(a: f64, b: f64, rel: f64) -> bool {
         (a - b).abs() <= rel * b.abs().max(1e-12)
+    }
+
+    #[test]
+    fn the_reaction_rate_is_the_rotor_share_of_the_rates() {
+        let m = Model::default();
+        for (pitch, rotor) in [
+            (0.0, Axes::new(0.3, 0.8)),
+            (-0.7, Axes::new(-0.5, 0.2)),
+            (1.1, Axes::new(0.6, -0.9)),
+        ] {
+            let r = m.reaction_rate(pitch, rotor);
+            let of_rates = m.rates(&MomentumState {
+                angle: Axes::new(0.4, pitch),
+                momentum: Axes::splat(0.0),
+                rotor,
+            });
+            assert!(
+                close(r.h, of_rates.h, 1e-12) && close(r.v, of_rates.v, 1e-12),
+                "{r:?} {of_rates:?}"
+            );
+        }
     }
 
     #[test]
