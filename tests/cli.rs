@@ -475,6 +475,11 @@ fn robust_level_duty_rests_the_truth_level() {
     let bands = run.printed["feasible"]["by_level_duty"].as_array().unwrap();
     let counted: u64 = bands.iter().map(|b| b["samples"].as_u64().unwrap()).sum();
     assert_eq!(counted, 3);
+    // The nominal model's own, beside them (the spec's U_v ~ 0.80 holds the beam level).
+    let nominal = run.printed["feasible"]["nominal_level_duty"]
+        .as_f64()
+        .unwrap();
+    assert!((0.78..0.83).contains(&nominal), "{nominal}");
 }
 
 /// `trms robust` tells the truths its physics probes cannot keep within the stops from those

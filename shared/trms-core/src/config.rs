@@ -263,7 +263,10 @@ impl Config {
             ("smdo_smc.reaction_decoupling_s", s.reaction_decoupling_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(key, "must be a non-negative number"));
+                return Err(invalid(
+                    key,
+                    format!("must be a non-negative number, got {v}"),
+                ));
             }
         }
         positive(
@@ -514,6 +517,20 @@ mod tests {
             shipped == built_in,
             "configs/default.toml differs from the built-in defaults (first difference: {diff:?}); \
              regenerate it with `trms config`"
+        );
+    }
+
+    /// `configs/paper.toml` says it is what `trms tables` runs as the paper's law
+    /// ([`Config::with_paper_law`]): a default that moves must not split the two.
+    #[test]
+    fn the_shipped_paper_file_is_the_paper_law() {
+        let text = include_str!("../../../configs/paper.toml");
+        let shipped = Config::from_toml_str(text).unwrap().to_toml_string();
+        let paper = Config::default().with_paper_law().to_toml_string();
+        let diff = shipped.lines().zip(paper.lines()).find(|(a, b)| a != b);
+        assert!(
+            shipped == paper,
+            "configs/paper.toml differs from Config::with_paper_law (first difference: {diff:?})"
         );
     }
 

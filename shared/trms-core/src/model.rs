@@ -145,7 +145,13 @@ impl Model {
     #[inline]
     pub fn j_h(&self, pitch: f64) -> f64 {
         let (s, c) = pitch.sin_cos();
-        self.d * s * s + self.e * c * c + self.f
+        self.j_h_of(s, c)
+    }
+
+    /// [`Model::j_h`] from the pitch's sine and cosine, for callers that need them anyway.
+    #[inline]
+    fn j_h_of(&self, sin: f64, cos: f64) -> f64 {
+        self.d * sin * sin + self.e * cos * cos + self.f
     }
 
     /// Rotor speeds `w = P1(u)` in rad/s; the input is clamped to the polynomials' fitted range.
@@ -197,7 +203,7 @@ impl Model {
     pub fn reaction_rate(&self, pitch: f64, rotor: Axes<f64>) -> Axes<f64> {
         let w = self.rotor_speed(rotor);
         let (s, c) = pitch.sin_cos();
-        let j_h = self.d * s * s + self.e * c * c + self.f;
+        let j_h = self.j_h_of(s, c);
         Axes::new(self.p.j_mr * w.v * c / j_h, self.p.j_tr * w.h / self.j_v)
     }
 
@@ -243,7 +249,7 @@ impl Model {
         let thrust =
             Axes::new(p.kbal * p.p_h2.eval(w.h), p.kbal * p.p_v2.eval(w.v)) * inp.thrust_scale;
         let (sv, cv) = s.angle.v.sin_cos();
-        let j_h = self.d * sv * sv + self.e * cv * cv + self.f;
+        let j_h = self.j_h_of(sv, cv);
         let rate = Axes::new(
             (s.momentum.h + p.j_mr * w.v * cv) / j_h,
             (s.momentum.v + p.j_tr * w.h) / self.j_v,
@@ -280,7 +286,7 @@ impl Model {
         let df_h = p.kbal * p.p_h2.eval_derivative(w_h) * dw_h * inp.thrust_scale.h;
         let df_v = p.kbal * p.p_v2.eval_derivative(w_v) * dw_v * inp.thrust_scale.v;
         let (sv, cv) = s.angle.v.sin_cos();
-        let j_h = self.d * sv * sv + self.e * cv * cv + self.f;
+        let j_h = self.j_h_of(sv, cv);
         let dj_h = 2.0 * (self.d - self.e) * sv * cv;
         let om_h = (s.momentum.h + p.j_mr * w_v * cv) / j_h;
         // Partials of the rates: Omega_h(a_v, H_h, u_vv), Omega_v(H_v, u_hh).

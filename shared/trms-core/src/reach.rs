@@ -48,11 +48,6 @@ pub struct PitchReach {
     /// over the top or the bottom (no limit on that side), NaN if the thrust is not finite
     /// (nothing holds). Faults are not applied: this is the healthy rig's range.
     pub holdable: [Option<f64>; 2],
-    /// The main duty that rests the beam level (pitch 0) with the tail off; `None` where no
-    /// |duty| <= 1 does (or the thrust is not finite). The model's own is 0.81: a truth that
-    /// needs a duty near or below 0 hovers where the thrust map is flattest (its slope at
-    /// duty 0 is an eighth of that at 0.2), which is where `trms robust` finds the law worst.
-    pub level_duty: Option<f64>,
 }
 
 impl PitchReach {
@@ -181,13 +176,16 @@ impl Probing {
                     Some(f64::NAN)
                 }
             }),
-            level_duty: level_duty(model),
         }
     }
 }
 
-/// [`PitchReach::level_duty`].
-fn level_duty(model: &Model) -> Option<f64> {
+/// The main duty that rests `model`'s beam level (pitch 0) with the tail off; `None` where no
+/// |duty| <= 1 does (or the thrust is not finite). The nominal model's is 0.81: a truth that
+/// needs a duty near or below 0 hovers where the thrust map is flattest (its slope at duty 0
+/// is an eighth of that at 0.2), which is where `trms robust` finds the law worst. A property
+/// of the truth alone, whatever the start.
+pub fn level_duty(model: &Model) -> Option<f64> {
     let full = Axes::splat(1.0);
     let limits = ActuatorLimits {
         duty_min: -full,
@@ -195,10 +193,7 @@ fn level_duty(model: &Model) -> Option<f64> {
         ..ActuatorLimits::default()
     };
     let map = ThrustMap::new(*model, limits);
-    let f = model.hover_thrust(0.0);
-    (map.thrust_min.v..=map.thrust_max.v)
-        .contains(&f)
-        .then(|| map.inverse(Axes::new(0.0, f)).v)
+    map.holds(0.0).then(|| map.hover_duty(0.0))
 }
 
 /// Lowest and highest raw pitch reference of `scenario`, sampled every `dt`, rad.
@@ -303,23 +298,24 @@ mod tests {
         // Full up duty from pitch -0.5 at rest: the beam still sinks before it rises.
         assert!((-1.2..-0.5).contains(&r.main_alone[0]), "{r:?}");
         // The spec's figure: U_v ~ 0.80 holds the nominal beam level.
-        let level = r.level_duty.unwrap();
-        assert!((0.78..0.83).contains(&level), "{r:?}");
+        let level = level_duty(&Model::default()).unwrap();
+        assert!((0.78..0.83).contains(&level), "{level}");
     }
 
     /// Heavier at the nose, more duty to rest level, and none suffices past a point; heavier
     /// at the tail, less, down to a reversed main rotor.
     #[test]
     fn the_level_duty_follows_the_balance() {
-        let nominal = reach_of(Params::default()).level_duty.unwrap();
-        let nose = reach_of(nose_heavy(1.03)).level_duty.unwrap();
+        let of = |p: Params| level_duty(&Model::new(p).unwrap());
+        let nominal = of(Params::default()).unwrap();
+        let nose = of(nose_heavy(1.03)).unwrap();
         assert!(nose > nominal, "{nose} vs {nominal}");
-        assert_eq!(reach_of(nose_heavy(1.12)).level_duty, None);
-        let tail = reach_of(tail_heavy(1.1)).level_duty.unwrap();
+        assert_eq!(of(nose_heavy(1.12)), None);
+        let tail = of(tail_heavy(1.1)).unwrap();
         assert!((0.0..nominal).contains(&tail), "{tail}");
-        let reversed = reach_of(tail_heavy(1.15)).level_duty.unwrap();
+        let reversed = of(tail_heavy(1.15)).unwrap();
         assert!((-1.0..0.0).contains(&reversed), "{reversed}");
-        assert_eq!(reach_of(tail_heavy(1.3)).level_duty, None);
+        assert_eq!(of(tail_heavy(1.3)), None);
     }
 
     /// A nose-heavy beam falls past the lower stop under full main duty (the rotor's lag is
@@ -354,7 +350,6 @@ mod tests {
             reach: Reach::MainRotorAlone,
             main_alone: [0.0, 0.0],
             holdable: [Some(-0.1), Some(0.9)],
-            level_duty: None,
         };
         assert!(r.holds(0.2) && !r.holds(-0.2) && !r.holds(1.0));
         let open = PitchReach {

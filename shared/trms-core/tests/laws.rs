@@ -198,4 +198,34 @@ fn the_reactions_fast_kicks_are_left_out_of_the_rate_error() {
     );
     assert_eq!(a.surface, b.surface);
     assert_eq!(a.duty, b.duty);
+    // Halfway to the fade angle: half the kick is left out.
+    let (mut on, mut off) = (law(on_cfg), law(off_cfg));
+    on.reset(&on_plan, &r, Some(&plan));
+    off.reset(&on_plan, &r, Some(&plan));
+    let half = plan.angle - Axes::new(0.0, on_cfg.reaction_decoupling_fade_rad / 2.0);
+    let (a, b) = (
+        on.step(&kicked(half), &r, Some(&plan)),
+        off.step(&kicked(half), &r, Some(&plan)),
+    );
+    let left_out = a.surface.v - b.surface.v;
+    assert!(
+        (left_out - 0.5 * kick.v).abs() < 1e-3 * kick.v.abs(),
+        "{left_out} vs half of {}",
+        kick.v
+    );
+    // A reset amid a departure takes it as the slow part: no kick is left out, and the
+    // surface starts at zero (bumpless), as without the decoupling.
+    let mut on = law(on_cfg);
+    on.reset(&kicked(plan.angle), &r, Some(&plan));
+    let a = on.step(&kicked(plan.angle), &r, Some(&plan));
+    assert!(a.surface.v.abs() < 1e-3 * kick.v.abs(), "{:?}", a.surface);
+    // Without a plan there is nothing to depart from: the law is the one without it.
+    let (mut on, mut off) = (law(on_cfg), law(off_cfg));
+    on.reset(&on_plan, &r, None);
+    off.reset(&on_plan, &r, None);
+    let (a, b) = (
+        on.step(&kicked(plan.angle), &r, None),
+        off.step(&kicked(plan.angle), &r, None),
+    );
+    assert_eq!((a.surface, a.duty), (b.surface, b.duty));
 }

@@ -29,7 +29,7 @@ use trms_contract::stack::PlanSolve;
 use trms_core::config::Config;
 use trms_core::control::LawKind;
 use trms_core::params::{Params, ParamsOverride};
-use trms_core::reach::{Reach, ScenarioReach};
+use trms_core::reach::{self, Reach, ScenarioReach};
 use trms_core::scenario::{Scenario, ScenarioName};
 use trms_core::Axes;
 
@@ -127,7 +127,7 @@ struct Physics {
     reach: Reach,
     /// The beam can rest at both ends of the pitch reference with |duty| <= 1.
     holds_reference: bool,
-    /// [`trms_core::reach::PitchReach::level_duty`].
+    /// [`trms_core::reach::level_duty`].
     level_duty: Option<f64>,
 }
 
@@ -179,19 +179,48 @@ struct Feasible {
     holds_reference_fraction: f64,
     /// Bounded, of the samples within reach (whether or not they hold the references).
     bounded_within_reach_fraction: Option<f64>,
-    /// Bounded, of the feasible samples.
-    bounded_fraction: Option<f64>,
-    /// Beats the PID, of the feasible samples.
-    beats_pid_fraction: Option<f64>,
-    /// H + V error index over the feasible samples (null if there is none).
-    sum: Option<ScenarioSums>,
+    /// How the law did on the feasible samples.
+    #[serde(flatten)]
+    law: LawOnFeasible,
+    /// The main duty that rests the nominal model level (null if none with |duty| <= 1).
+    nominal_level_duty: Option<f64>,
     /// The samples by the main duty that rests their truth level, lowest first, then those
     /// that no |duty| <= 1 rests level.
     by_level_duty: Vec<LevelDutyBand>,
 }
 
-/// Where [`Feasible::by_level_duty`] cuts: the model's own level duty is 0.81, and near 0 the
-/// thrust map is flattest (a truth hovering there must cross it to move).
+/// How the law did on a set of feasible samples; a fraction of none is null.
+#[derive(Serialize)]
+struct LawOnFeasible {
+    /// Bounded, of the feasible samples.
+    bounded_fraction: Option<f64>,
+    /// Beats the PID, of the feasible samples.
+    beats_pid_fraction: Option<f64>,
+    /// H + V error index over the feasible samples.
+    sum: Option<ScenarioSums>,
+}
+
+impl LawOnFeasible {
+    /// Of `samples`, the feasible ones only.
+    fn of<'a>(samples: impl IntoIterator<Item = &'a Sample>) -> Self {
+        let feasible: Vec<&Sample> = samples
+            .into_iter()
+            .filter(|s| s.physics.feasible())
+            .collect();
+        let share = |f: fn(&Sample) -> bool| {
+            (!feasible.is_empty())
+                .then(|| feasible.iter().filter(|s| f(s)).count() as f64 / feasible.len() as f64)
+        };
+        Self {
+            bounded_fraction: share(|s| s.bounded),
+            beats_pid_fraction: share(|s| s.beats_pid),
+            sum: ScenarioSums::of(&feasible),
+        }
+    }
+}
+
+/// Where [`Feasible::by_level_duty`] cuts: the nominal model's level duty is 0.81, and near 0
+/// the thrust map is flattest (a truth hovering there must cross it to move).
 const LEVEL_DUTY_EDGES: [f64; 6] = [-1.0, 0.0, 0.3, 0.6, 0.9, 1.0];
 
 #[derive(Serialize)]
@@ -201,12 +230,9 @@ struct LevelDutyBand {
     level_duty: Option<[f64; 2]>,
     samples: usize,
     feasible: usize,
-    /// Bounded, of the band's feasible samples.
-    bounded_fraction: Option<f64>,
-    /// Beats the PID, of the band's feasible samples.
-    beats_pid_fraction: Option<f64>,
-    /// H + V over the band's feasible samples.
-    sum: Option<ScenarioSums>,
+    /// How the law did on the band's feasible samples.
+    #[serde(flatten)]
+    law: LawOnFeasible,
 }
 
 impl LevelDutyBand {
@@ -233,22 +259,11 @@ impl LevelDutyBand {
     }
 
     fn of(level_duty: Option<[f64; 2]>, samples: &[&Sample]) -> Self {
-        let feasible: Vec<&Sample> = samples
-            .iter()
-            .copied()
-            .filter(|s| s.physics.feasible())
-            .collect();
-        let share = |f: fn(&Sample) -> bool| {
-            (!feasible.is_empty())
-                .then(|| feasible.iter().filter(|s| f(s)).count() as f64 / feasible.len() as f64)
-        };
         Self {
             level_duty,
             samples: samples.len(),
-            feasible: feasible.len(),
-            bounded_fraction: share(|s| s.bounded),
-            beats_pid_fraction: share(|s| s.beats_pid),
-            sum: ScenarioSums::of(&feasible),
+            feasible: samples.iter().filter(|s| s.physics.feasible()).count(),
+            law: LawOnFeasible::of(samples.iter().copied()),
         }
     }
 }
@@ -276,7 +291,7 @@ impl ScenarioSums {
 }
 
 impl Feasible {
-    fn of(samples: &[Sample]) -> Self {
+    fn of(samples: &[Sample], nominal_level_duty: Option<f64>) -> Self {
         let share = |n: usize, of: usize| (of > 0).then(|| n as f64 / of as f64);
         let count = |f: &dyn Fn(&Sample) -> bool| samples.iter().filter(|s| f(s)).count();
         let of_all = |n: usize| n as f64 / samples.len().max(1) as f64;
@@ -290,14 +305,8 @@ impl Feasible {
                 count(&|s| s.physics.within_reach() && s.bounded),
                 count(&|s| s.physics.within_reach()),
             ),
-            bounded_fraction: share(count(&|s| s.physics.feasible() && s.bounded), feasible),
-            beats_pid_fraction: share(count(&|s| s.physics.feasible() && s.beats_pid), feasible),
-            sum: ScenarioSums::of(
-                &samples
-                    .iter()
-                    .filter(|s| s.physics.feasible())
-                    .collect::<Vec<_>>(),
-            ),
+            law: LawOnFeasible::of(samples),
+            nominal_level_duty,
             by_level_duty: LevelDutyBand::all(samples),
         }
     }
@@ -340,14 +349,13 @@ fn physics(cfg: &Config) -> anyhow::Result<Physics> {
     let mut p = Physics {
         reach: Reach::MainRotorAlone,
         holds_reference: true,
-        level_duty: None,
+        level_duty: reach::level_duty(&model),
     };
     let mut earlier: Option<ScenarioReach> = None;
     for sc in SCENARIOS {
         let r = ScenarioReach::of(cfg, &Scenario::new(sc, &model), bounds, earlier.as_ref())?;
         p.reach = p.reach.max(r.envelope.reach);
         p.holds_reference &= r.holds_reference();
-        p.level_duty = r.envelope.level_duty;
         earlier = Some(r);
     }
     Ok(p)
@@ -455,7 +463,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
         model: a.model,
         bounded_fraction: samples.iter().filter(|s| s.bounded).count() as f64 / n,
         beats_pid_fraction: samples.iter().filter(|s| s.beats_pid).count() as f64 / n,
-        feasible: Feasible::of(&samples),
+        feasible: Feasible::of(&samples, reach::level_duty(&base.controller_model()?)),
         error_index: ErrorIndex {
             square: axis(0),
             sine: axis(1),
@@ -500,25 +508,29 @@ fn print_human(r: &Report) {
     println!(
         "  feasible (both) {:.1} %: of those, bounded {}, beats PID {}{}",
         f.fraction * 100.0,
-        pct(f.bounded_fraction),
-        pct(f.beats_pid_fraction),
-        f.sum.as_ref().map_or(String::new(), |s| format!(
+        pct(f.law.bounded_fraction),
+        pct(f.law.beats_pid_fraction),
+        f.law.sum.as_ref().map_or(String::new(), |s| format!(
             ", H+V p90 square {:.1}, sine {:.1}",
             s.square.p90, s.sine.p90
         )),
     );
-    println!("  by the main duty that rests the truth level (the model's: 0.81):");
+    println!(
+        "  by the main duty that rests the truth level (the model's: {}):",
+        f.nominal_level_duty
+            .map_or("none".to_string(), |d| format!("{d:.2}"))
+    );
     for b in &f.by_level_duty {
-        let band = b.level_duty.map_or("none <= 1 ".to_string(), |[lo, hi]| {
+        let band = b.level_duty.map_or("none in ±1".to_string(), |[lo, hi]| {
             format!("{lo:+.1}..{hi:+.1}")
         });
         println!(
             "    {band}: {:3} samples, {:3} feasible; of those bounded {}, beats PID {}{}",
             b.samples,
             b.feasible,
-            pct(b.bounded_fraction),
-            pct(b.beats_pid_fraction),
-            b.sum.as_ref().map_or(String::new(), |s| format!(
+            pct(b.law.bounded_fraction),
+            pct(b.law.beats_pid_fraction),
+            b.law.sum.as_ref().map_or(String::new(), |s| format!(
                 ", H+V p50 / p90 square {:.0} / {:.0}, sine {:.0} / {:.0}",
                 s.square.p50, s.square.p90, s.sine.p50, s.sine.p90
             )),

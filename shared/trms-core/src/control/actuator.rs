@@ -97,6 +97,20 @@ impl ThrustMap {
             .map(|j| j.max(self.limits.j1_min))
     }
 
+    /// The main duty that holds the beam still at `pitch` (tail off: its thrust would turn
+    /// the beam), clipped to the limits: where a plan or a gravity feed-forward settles.
+    #[inline]
+    pub fn hover_duty(&self, pitch: f64) -> f64 {
+        self.inverse(Axes::new(0.0, self.model.hover_thrust(pitch)))
+            .v
+    }
+
+    /// Whether [`ThrustMap::hover_duty`] holds `pitch` within the limits (not only clipped
+    /// towards it); `false` if the thrust is not finite.
+    pub fn holds(&self, pitch: f64) -> bool {
+        (self.thrust_min.v..=self.thrust_max.v).contains(&self.model.hover_thrust(pitch))
+    }
+
     /// Duty giving thrust `f` in steady state. A table look-up brackets the solution in one
     /// of 64 monotone segments; Newton steps kept inside the segment refine it. Fixed work, no
     /// allocation.

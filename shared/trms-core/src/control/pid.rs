@@ -75,10 +75,7 @@ impl Pid {
         self.prev_e = e;
         let mut u = self.cfg.kp * e + self.cfg.ki * self.int_e + self.cfg.kd * self.deriv;
         if self.cfg.gravity_feedforward {
-            u.v += self
-                .map
-                .inverse(Axes::new(0.0, self.model.hover_thrust(r.pos.v)))
-                .v;
+            u.v += self.map.hover_duty(r.pos.v);
         }
         let duty = self
             .map

@@ -57,10 +57,15 @@ pub struct SmdoSmcConfig {
     /// speed kicks the pitch rate in turn: a bang-bang limit cycle through both reactions,
     /// which `trms robust` found on most truths the law lost (docs/control.md). Answering
     /// only the slow part of those kicks breaks the cycle; slow departures from the plan
-    /// still count in full, and the angles they move are fed back as before.
+    /// still count in full, and the angles they move are fed back as before. Tuned with the
+    /// SMDO's pitch `K1` of 6 (`ObserverConfig::default`), and only helpful with it: under
+    /// the paper's 2.73 the SMDO saturates on those truths and the decoupling alone is worse.
     pub reaction_decoupling_s: f64,
     /// The decoupling fades out as the larger angle error from the plan grows to this, rad:
-    /// a beam the plan has lost is moving, and the law must fight all of it.
+    /// a beam the plan has lost is moving, and the law must fight all of it. Positive (a
+    /// fade of zero would take the decoupling away at any error: `reaction_decoupling_s = 0`
+    /// is the way to turn it off); a value far beyond the rig's range, e.g. 100, fades
+    /// nothing.
     pub reaction_decoupling_fade_rad: f64,
 }
 
@@ -146,7 +151,12 @@ impl SmdoSmc {
     pub fn reset(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
-        self.reaction_slow = self.reaction_departure(est, plan);
+        let departure = self.reaction_departure(est, plan);
+        self.reaction_slow = if departure.is_finite() {
+            departure
+        } else {
+            Axes::splat(0.0)
+        };
         self.int_e = Axes::splat(0.0);
         self.sigma_offset = ed + self.cfg.lambda * e * 2.0;
         let delta1 = self.virtual_control(est, r, e, ed, Axes::splat(0.0), plan);
@@ -209,10 +219,15 @@ impl SmdoSmc {
         e: Axes<f64>,
     ) -> Axes<f64> {
         let tau = self.cfg.reaction_decoupling_s;
-        if tau <= 0.0 || plan.is_none() {
+        // A NaN is off too (`validate` rejects it; `new` does not check).
+        if tau.is_nan() || tau <= 0.0 || plan.is_none() {
             return Axes::splat(0.0);
         }
         let departure = self.reaction_departure(est, plan);
+        // An estimate gone bad must not poison the filter's state until the next reset.
+        if !departure.is_finite() {
+            return Axes::splat(0.0);
+        }
         self.reaction_slow =
             self.reaction_slow + (departure - self.reaction_slow) * (self.dt / tau).min(1.0);
         let lost = e.h.abs().max(e.v.abs()) / self.cfg.reaction_decoupling_fade_rad;

@@ -396,11 +396,9 @@ impl Planner {
             .begin(|s| s.begin(x, ramp, z, segment, (load, new_plan, recovery)));
     }
 
-    /// The duties that hold the beam still at `angle`: no tail thrust, the main thrust that
-    /// balances gravity there.
+    /// The duties that hold the beam still at `angle` ([`ThrustMap::hover_duty`]).
     fn hover_duty(&self, angle: Axes<f64>) -> Axes<f64> {
-        let f = self.model.hover_thrust(angle.v);
-        Axes::new(0.0, self.map.inverse(Axes::new(0.0, f)).v)
+        Axes::new(0.0, self.map.hover_duty(angle.v))
     }
 
     fn limits_clamp(&self, u: Axes<f64>) -> Axes<f64> {
