@@ -229,6 +229,18 @@ impl Config {
             "observer.rate_observer_bandwidth_rad_s",
             o.rate_observer_bandwidth_rad_s,
         )?;
+        positive_axes(
+            "observer.rate_observer_start_bandwidth_rad_s",
+            o.rate_observer_start_bandwidth_rad_s,
+        )?;
+        if !(o.rate_observer_start_s.is_finite()
+            && (0.0..=3600.0).contains(&o.rate_observer_start_s))
+        {
+            return Err(invalid(
+                "observer.rate_observer_start_s",
+                format!("must be in [0, 3600] s, got {}", o.rate_observer_start_s),
+            ));
+        }
         positive_axes("observer.smdo_k1", o.smdo_k1)?;
         positive_axes("observer.smdo_gamma_s", o.smdo_gamma_s)?;
         let a = &self.actuator;
@@ -479,6 +491,18 @@ mod tests {
             (
                 "[smdo_smc]\nreaction_decoupling_fade_rad = 0\n",
                 "smdo_smc.reaction_decoupling_fade_rad",
+            ),
+            (
+                "[observer]\nrate_observer_start_s = -0.5\n",
+                "observer.rate_observer_start_s",
+            ),
+            (
+                "[observer]\nrate_observer_start_s = nan\n",
+                "observer.rate_observer_start_s",
+            ),
+            (
+                "[observer]\nrate_observer_start_bandwidth_rad_s = { h = 8, v = 0 }\n",
+                "observer.rate_observer_start_bandwidth_rad_s",
             ),
             (
                 "[faults.main_thrust_loss]\nloss = 1.5\nstart_s = 1\n",

@@ -9,6 +9,14 @@
 //! moves the rate estimate by a smooth blip of about `q omega`, not by the sample-rate jitter
 //! a sliding mode differentiator answers it with. The gains come from Ackermann's formula at
 //! construction.
+//!
+//! After a reset the unmodelled acceleration is unknown (it starts at zero), and on a rig
+//! the model gets wrong it is largest at the start: a tail-heavy beam the model expects to
+//! fall rises at once. An observer slow enough to smooth encoder counts then reports the
+//! fall for a second or more while the beam rises, and the plan and the law act on it. So an
+//! observer may start fast, as a Kalman filter starts with a large covariance, and fall back
+//! to its steady bandwidth after a fixed number of ticks ([`Eso::with_start`]); the estimate
+//! is continuous across the switch, only the gains change.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -22,11 +30,40 @@ pub struct Eso {
     pred: [f64; 3],
     /// The estimate of the last tick.
     est: [f64; 3],
+    /// Gains of the start phase, and its length in ticks (0: none).
+    start_gain: [f64; 3],
+    start_ticks: u32,
+    /// Ticks of the start phase left.
+    start_left: u32,
 }
 
 impl Eso {
     /// `bandwidth_rad_s`: the error poles' speed `omega` (all three at `exp(-omega dt)`).
     pub fn new(bandwidth_rad_s: f64, dt: f64) -> Self {
+        let gain = Self::gains(bandwidth_rad_s, dt);
+        Self {
+            dt,
+            gain,
+            pred: [0.0; 3],
+            est: [0.0; 3],
+            start_gain: gain,
+            start_ticks: 0,
+            start_left: 0,
+        }
+    }
+
+    /// The same observer with a start phase: after each [`Eso::reset`], the poles at
+    /// `bandwidth_rad_s` for the first `ticks` corrections.
+    pub fn with_start(self, bandwidth_rad_s: f64, ticks: u32) -> Self {
+        Self {
+            start_gain: Self::gains(bandwidth_rad_s, self.dt),
+            start_ticks: ticks,
+            ..self
+        }
+    }
+
+    /// The current estimator's gains that put all three error poles at `exp(-omega dt)`.
+    fn gains(bandwidth_rad_s: f64, dt: f64) -> [f64; 3] {
         let t = dt;
         let a = Matrix3::new(1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0);
         let c = nalgebra::RowVector3::new(1.0, 0.0, 0.0);
@@ -41,27 +78,27 @@ impl Eso {
                 .expect("the observability matrix of a chain of integrators")
             * Vector3::new(0.0, 0.0, 1.0);
         let l = a.try_inverse().expect("A is unit upper triangular") * l_pred;
-        Self {
-            dt,
-            gain: [l[0], l[1], l[2]],
-            pred: [0.0; 3],
-            est: [0.0; 3],
-        }
+        [l[0], l[1], l[2]]
     }
 
     /// Starts at `angle` with `rate` and nothing unmodelled.
     pub fn reset(&mut self, angle: f64, rate: f64) {
         self.pred = [angle, rate, 0.0];
         self.est = self.pred;
+        self.start_left = self.start_ticks;
     }
 
     /// The measurement of this tick: returns the corrected `(angle, rate)`.
     #[inline]
     pub fn correct(&mut self, y: f64) -> (f64, f64) {
         let e = y - self.pred[0];
-        for i in 0..3 {
-            self.est[i] = self.pred[i] + self.gain[i] * e;
-        }
+        let gain = if self.start_left > 0 {
+            self.start_left -= 1;
+            self.start_gain
+        } else {
+            self.gain
+        };
+        self.est = std::array::from_fn(|i| self.pred[i] + gain[i] * e);
         (self.est[0], self.est[1])
     }
 
@@ -109,6 +146,48 @@ mod tests {
         }
         assert!(worst_late < 5e-3, "rate error {worst_late} after 10/omega");
         assert!((o.unmodelled() - 0.3).abs() < 1e-3, "{}", o.unmodelled());
+    }
+
+    /// A start phase finds what the model misses at its own, faster rate, then hands over to
+    /// the steady gains (the estimate continues across the switch), and each reset starts
+    /// the phase again.
+    #[test]
+    fn a_start_phase_converges_faster_then_falls_back() {
+        let dt = 1e-3;
+        // Rate errors of a run from rest with 2 rad/s^2 the model misses.
+        let run = |o: &mut Eso, ticks: usize| -> Vec<f64> {
+            o.reset(0.0, 0.0);
+            let (mut x1, mut x2) = (0.0, 0.0);
+            (0..ticks)
+                .map(|_| {
+                    let (_, r) = o.correct(x1);
+                    o.predict(0.0);
+                    let err = (r - x2).abs();
+                    x1 += dt * x2 + dt * dt / 2.0 * 2.0;
+                    x2 += dt * 2.0;
+                    err
+                })
+                .collect()
+        };
+        let mut plain = Eso::new(3.0, dt);
+        let mut boosted = Eso::new(3.0, dt).with_start(12.0, 1000);
+        let (p, b) = (run(&mut plain, 1500), run(&mut boosted, 1500));
+        assert!(b[500] < 0.2 * p[500], "at 0.5 s: {} vs {}", b[500], p[500]);
+        // After the phase, the steady gains: from the same state, the same estimates.
+        assert_eq!(boosted.start_left, 0);
+        plain.pred = boosted.pred;
+        plain.est = boosted.est;
+        for k in 0..100 {
+            let y = 0.01 * k as f64;
+            assert_eq!(plain.correct(y), boosted.correct(y));
+            plain.predict(0.1);
+            boosted.predict(0.1);
+        }
+        // A reset starts the phase again.
+        assert_eq!(run(&mut boosted, 1500), b);
+        // No phase is the plain observer, bit for bit.
+        let mut none = Eso::new(3.0, dt).with_start(12.0, 0);
+        assert_eq!(run(&mut none, 1500), run(&mut Eso::new(3.0, dt), 1500));
     }
 
     /// A known acceleration is followed without error: the exact solution is a fixed point.

@@ -51,6 +51,11 @@ pub struct ObserverConfig {
     pub rate_estimator: RateEstimator,
     /// Bandwidth of the model-based observer per axis, rad/s.
     pub rate_observer_bandwidth_rad_s: Axes<f64>,
+    /// Its bandwidth for the first `rate_observer_start_s` after each (re)start, rad/s: what
+    /// the model misses is unknown then, and largest on a rig it gets wrong ([`crate::eso`]).
+    pub rate_observer_start_bandwidth_rad_s: Axes<f64>,
+    /// How long the start bandwidth holds, s (0: none).
+    pub rate_observer_start_s: f64,
     /// Order of the Levant differentiators that estimate the angle rates.
     pub rate_differentiator: DifferentiatorOrder,
     /// Their Lipschitz constant `L` per axis (bound on the highest derivative the order needs).
@@ -73,15 +78,26 @@ impl Default for ObserverConfig {
     fn default() -> Self {
         Self {
             rate_estimator: RateEstimator::ModelObserver,
-            rate_observer_bandwidth_rad_s: Axes::splat(3.0),
-            model_rotor_reaction: true,
-            smdo_gamma_s: Axes::new(1.91, 0.15),
+            // 4 rad/s, 8 for the first 3 s (was 3 throughout): on truths the model gets
+            // wrong the slower observer reported a fall for a second while a tail-heavy beam
+            // rose from the start, and the plan and the law drove it past the stops (`trms
+            // robust`, docs/control.md); the nominal tables and the chattering margins are
+            // within their targets either way, and a faster steady observer (5 and up) left
+            // stabilize-loe's recovery marginal (5.7-5.9 s instead of 2.8 s).
+            rate_observer_bandwidth_rad_s: Axes::splat(4.0),
+            rate_observer_start_bandwidth_rad_s: Axes::splat(8.0),
+            rate_observer_start_s: 3.0,
+            rate_differentiator: DifferentiatorOrder::Second,
+            rate_lipschitz: Axes::new(2.79, 9.06),
             // Pitch 6 (the paper's tuning: 2.73): with the model nominal, a truth that rests
             // level with the main rotor reversed differs from it by more than 2.73 rad/s^2,
             // and the SMDO, whose estimate cannot exceed K1, left the plan predicting a fall
             // that did not come (`trms robust`, docs/control.md).
             smdo_k1: Axes::new(0.69, 6.0),
-            ..Self::paper()
+            smdo_gamma_s: Axes::new(1.91, 0.15),
+            smdo_input: SmdoInput::Thrust,
+            rate_model_feedforward: false,
+            model_rotor_reaction: true,
         }
     }
 }
@@ -92,14 +108,10 @@ impl ObserverConfig {
     pub fn paper() -> Self {
         Self {
             rate_estimator: RateEstimator::Levant,
-            rate_observer_bandwidth_rad_s: Axes::splat(3.0),
-            rate_differentiator: DifferentiatorOrder::Second,
-            rate_lipschitz: Axes::new(2.79, 9.06),
             smdo_k1: Axes::new(0.69, 2.73),
             smdo_gamma_s: Axes::new(1.91, 0.633),
-            smdo_input: SmdoInput::Thrust,
-            rate_model_feedforward: false,
             model_rotor_reaction: false,
+            ..Self::default()
         }
     }
 }
@@ -258,14 +270,21 @@ impl Gap {
 impl Observer {
     pub fn new(model: Model, cfg: ObserverConfig, dt: f64) -> Result<Self, LtiError> {
         let d = |l: f64| Differentiator::new(cfg.rate_differentiator, l, dt);
-        let e = |w: f64| Eso::new(w, dt);
+        let start_ticks = (cfg.rate_observer_start_s / dt).round() as u32;
+        let e = |w: f64, start: f64| Eso::new(w, dt).with_start(start, start_ticks);
         let rates = match cfg.rate_estimator {
             RateEstimator::Levant => {
                 Rates::Levant(Axes::new(d(cfg.rate_lipschitz.h), d(cfg.rate_lipschitz.v)))
             }
             RateEstimator::ModelObserver => Rates::Model(Axes::new(
-                e(cfg.rate_observer_bandwidth_rad_s.h),
-                e(cfg.rate_observer_bandwidth_rad_s.v),
+                e(
+                    cfg.rate_observer_bandwidth_rad_s.h,
+                    cfg.rate_observer_start_bandwidth_rad_s.h,
+                ),
+                e(
+                    cfg.rate_observer_bandwidth_rad_s.v,
+                    cfg.rate_observer_start_bandwidth_rad_s.v,
+                ),
             )),
         };
         Ok(Self {
