@@ -33,6 +33,7 @@ fn plant(c: &mut Criterion) {
         duty: Axes::new(0.2, 0.8),
         thrust_scale: Axes::splat(1.0),
         load_torque: Axes::splat(0.0),
+        pitch_load_per_cos: 0.0,
     };
     let x = [0.1, -0.2, 0.001, 0.002, 0.2, 0.7];
     c.bench_function("plant_derivative", |b| {

@@ -83,6 +83,21 @@ pub struct PlantInputs {
     pub thrust_scale: Axes<f64>,
     /// External torque added to `dH/dt` per axis, N m (pitch: positive nose-up).
     pub load_torque: Axes<f64>,
+    /// A pitch torque that scales with cos(pitch), N m at level: the shape of a balance the
+    /// model gets wrong (a mass or an arm off: gravity's torque on it goes as the cosine),
+    /// which the plan gives the disturbance it estimated at one pitch when it predicts others.
+    pub pitch_load_per_cos: f64,
+}
+
+impl PlantInputs {
+    /// The external torques at `pitch`: the constant ones and the balance-shaped one.
+    #[inline]
+    pub fn load_at(&self, pitch: f64) -> Axes<f64> {
+        Axes::new(
+            self.load_torque.h,
+            self.load_torque.v + self.pitch_load_per_cos * pitch.cos(),
+        )
+    }
 }
 
 /// Parameters plus derived constants.
@@ -257,7 +272,8 @@ impl Model {
         let dh_h = thrust.h * p.l_t * cv - p.f_h * rate.h + inp.load_torque.h;
         let dh_v = thrust.v * p.l_m - p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
             - rate.h * rate.h * self.centrifugal * cv * sv
-            + inp.load_torque.v;
+            + inp.load_torque.v
+            + inp.pitch_load_per_cos * cv;
         [
             rate.h,
             rate.v,
@@ -308,7 +324,8 @@ impl Model {
         a[2][4] = df_h * p.l_t * cv;
         a[2][5] = -p.f_h * dom_h_duv;
         a[3][1] = p.g * (-(self.a - self.b) * sv - self.c * cv)
-            - k * (2.0 * om_h * dom_h_dav * cs + om_h * om_h * (cv * cv - sv * sv));
+            - k * (2.0 * om_h * dom_h_dav * cs + om_h * om_h * (cv * cv - sv * sv))
+            - inp.pitch_load_per_cos * sv;
         a[3][2] = -k * 2.0 * om_h * dom_h_dhh * cs;
         a[3][3] = -p.f_v * dom_v_dhv;
         a[3][4] = -p.f_v * dom_v_duh;
@@ -359,7 +376,7 @@ impl Model {
     #[inline]
     pub fn angular_acceleration(&self, x: &RateState, inp: &PlantInputs) -> Axes<f64> {
         self.acceleration_terms(x, inp.duty)
-            .total(inp.thrust_scale, inp.load_torque)
+            .total(inp.thrust_scale, inp.load_at(x.angle.v))
     }
 
     /// The terms of [`Model::angular_acceleration`] at `x` under `duty`, each evaluated once:
@@ -468,6 +485,7 @@ mod tests {
             duty: Axes::splat(0.0),
             thrust_scale: Axes::splat(1.0),
             load_torque: Axes::splat(0.0),
+            pitch_load_per_cos: 0.0,
         };
         let dx = m.derivative(&x.to_array(), &inp);
         assert!(dx.iter().all(|d| d.abs() < 1e-12), "{dx:?}");
@@ -530,6 +548,7 @@ mod tests {
             duty: Axes::new(0.2, 0.9),
             thrust_scale: Axes::new(1.0, 0.9),
             load_torque: Axes::splat(0.0),
+            pitch_load_per_cos: -0.02,
         };
         let (a, b) = m.jacobian(&x, &inp);
         let f0 = m.derivative(&x, &inp);
@@ -582,6 +601,7 @@ mod tests {
             duty: Axes::new(-0.4, 1.0),
             thrust_scale: Axes::new(1.0, 0.8),
             load_torque: Axes::new(0.0, -0.01),
+            pitch_load_per_cos: 0.015,
         };
         let xm = m.momentum_state(&x).to_array();
         let h = 1e-6;

@@ -355,6 +355,7 @@ impl Observer {
                 duty,
                 thrust_scale: Axes::splat(1.0),
                 load_torque: Axes::splat(0.0),
+                pitch_load_per_cos: 0.0,
             },
         )
     }

@@ -251,6 +251,7 @@ impl Plant {
                 duty,
                 thrust_scale,
                 load_torque,
+                pitch_load_per_cos: 0.0,
             };
             self.x = rk4_step(|x| self.model.derivative(x, &inp), &self.x, h);
             self.t += h;

@@ -24,11 +24,15 @@ pub mod solve;
 
 use crate::axes::Axes;
 use crate::control::{ActuatorLimits, ThrustMap};
-use crate::model::{Model, PlantInputs, RateState};
+use crate::model::{Model, RateState};
 use crate::reference::Segment;
 use runner::{SolveRunner, Worker};
 use serde::{Deserialize, Serialize};
 use solve::{duty_at, shift, Weights, KNOTS, NK, SETUP_UNITS};
+
+/// Least cos(pitch) the pitch disturbance is divided by when taken as a balance error (the
+/// actuator's own floor under cos(pitch), `actuator.cos_pitch_min`, is the same).
+const COS_FLOOR: f64 = 0.2;
 
 /// The `[plan]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -152,7 +156,8 @@ pub struct Planner {
     z: [Axes<f64>; NK],
     segment_index: u64,
     segment: Segment,
-    /// The disturbance torque the plan's model includes (see `use_disturbance_estimate`).
+    /// The disturbance the plan's model includes (see `use_disturbance_estimate`), as
+    /// [`solve::plan_inputs`] takes it: the yaw torque, N m, and the pitch torque at level.
     load: Axes<f64>,
     use_disturbance: bool,
     resync_threshold_rad: f64,
@@ -303,8 +308,13 @@ impl Planner {
         disturbance: Axes<f64>,
     ) -> PlanSample {
         if self.use_disturbance && disturbance.is_finite() {
+            // Estimated at the plan's pitch; in pitch taken as a balance error, which gravity
+            // scales by the cosine (a constant torque held over the horizon had the plan
+            // predict a tail-heavy beam's swing to 1-2 rad wrong: `trms robust`,
+            // docs/control.md). The floor keeps a beam near vertical from inflating it.
             let pitch = self.x[1];
-            self.load = disturbance * Axes::new(self.model.j_h(pitch), self.model.j_v);
+            let torque = disturbance * Axes::new(self.model.j_h(pitch), self.model.j_v);
+            self.load = Axes::new(torque.h, torque.v / pitch.cos().max(COS_FLOOR));
         }
         while self.next_k < k {
             self.tick(segment(self.next_k));
@@ -411,23 +421,20 @@ impl Planner {
         let m = &self.model;
         let st = m.rate_state(&crate::model::MomentumState::from_array(&self.x));
         let duty = self.duty_at_tick(k);
-        let inp = PlantInputs {
-            duty,
-            thrust_scale: Axes::splat(1.0),
-            load_torque: self.load,
-        };
+        let inp = solve::plan_inputs(duty, self.load);
+        let load = inp.load_at(st.angle.v);
         let slope = m.thrust_slope(st.rotor);
         let terms = m.acceleration_terms(&st, duty);
         PlanSample {
             angle: st.angle,
             rate: st.rate,
-            accel: terms.total(inp.thrust_scale, inp.load_torque),
+            accel: terms.total(inp.thrust_scale, load),
             rotor: st.rotor,
             duty,
             thrust: terms.thrust,
             thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
             reaction: terms.reaction,
-            disturbance: self.load / terms.inertia,
+            disturbance: load / terms.inertia,
         }
     }
 }

@@ -136,18 +136,26 @@ pub fn step_tick(
     load: Axes<f64>,
     dt: f64,
 ) -> [f64; 6] {
-    let inp = |duty| PlantInputs {
-        duty,
-        thrust_scale: Axes::splat(1.0),
-        load_torque: load,
-    };
+    let inp = |duty| plan_inputs(duty, load);
     let k1 = model.derivative(x, &inp(u0));
     let k2 = model.derivative(&add(x, &k1, dt / 2.0), &inp(u0 + (u1 - u0) * 0.5));
     add(x, &k2, dt)
 }
 
-/// One block of the model under a duty ramp `u0 -> u1`, by RK4.
-/// `load` is a constant torque on the momenta (the estimated disturbance), N m.
+/// The plant's inputs as the plan's model sees them: a healthy rotor at `duty`, and the
+/// estimated disturbance as `load` (see [`Solve::begin`]): a constant yaw torque, N m, and a
+/// balance-shaped pitch torque, N m at level ([`PlantInputs::pitch_load_per_cos`]).
+#[inline]
+pub fn plan_inputs(duty: Axes<f64>, load: Axes<f64>) -> PlantInputs {
+    PlantInputs {
+        duty,
+        thrust_scale: Axes::splat(1.0),
+        load_torque: Axes::new(load.h, 0.0),
+        pitch_load_per_cos: load.v,
+    }
+}
+
+/// One block of the model under a duty ramp `u0 -> u1`, by RK4, under `load` ([`plan_inputs`]).
 pub fn simulate_block(
     model: &Model,
     x: &[f64; 6],
@@ -157,11 +165,7 @@ pub fn simulate_block(
     steps: usize,
 ) -> [f64; 6] {
     let h = duration_s / steps as f64;
-    let inp = |a: f64| PlantInputs {
-        duty: u0 + (u1 - u0) * a,
-        thrust_scale: Axes::splat(1.0),
-        load_torque: load,
-    };
+    let inp = |a: f64| plan_inputs(u0 + (u1 - u0) * a, load);
     let mut x = *x;
     for s in 0..steps {
         let a0 = s as f64 / steps as f64;
@@ -225,7 +229,7 @@ pub struct Solve {
     u0: Axes<f64>,
     t0: f64,
     segment: Segment,
-    /// The estimated disturbance, as a torque held over the horizon.
+    /// The estimated disturbance held over the horizon ([`plan_inputs`]).
     load: Axes<f64>,
     /// The knots being improved (the linearisation point).
     z: [Axes<f64>; NK],
@@ -274,7 +278,7 @@ impl Solve {
 
     /// Starts an iteration for the horizon that begins after the block now running: plan
     /// state `x_now` with the ramp `u_cur -> u0` over this block, knots `z` after it, the
-    /// horizon starting at time `t0` within `segment`, under the constant torque `load`;
+    /// horizon starting at time `t0` within `segment`, under `load` ([`plan_inputs`]);
     /// `new_plan`: one of a new plan's first iterations; `recovery`: of a plan begun from the
     /// rig's state.
     pub fn begin(
@@ -376,14 +380,7 @@ impl Solve {
             duty_at(b, self.u0, &self.z),
             duty_at(b + 1, self.u0, &self.z),
         );
-        let (ac, bc) = model.jacobian(
-            &self.x,
-            &PlantInputs {
-                duty: ua,
-                thrust_scale: Axes::splat(1.0),
-                load_torque: self.load,
-            },
-        );
+        let (ac, bc) = model.jacobian(&self.x, &plan_inputs(ua, self.load));
         self.x = simulate_block(model, &self.x, (ua, ub), self.load, self.block_s, SUBSTEPS);
         // Discretisation: Ad = I + AT + (AT)^2/2 + (AT)^3/6; first-order-hold input matrices
         // B0 = T (I/2 + AT/6 + (AT)^2/24) B, B1 = T (I/2 + AT/3 + (AT)^2/8) B.
