@@ -58,8 +58,9 @@ fn run_and_sim(
 fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
     let _one = serial();
     let dir = Scratch::new("lockstep");
-    let (s, run, sim) = run_and_sim(&dir, "lockstep", "square", "3");
-    assert_eq!(s.cycles, 3001);
+    // 4 s: past the observer's 3 s start phase, so its switch to the steady gains is compared.
+    let (s, run, sim) = run_and_sim(&dir, "lockstep", "square", "4");
+    assert_eq!(s.cycles, 4001);
     assert_eq!(s.plant.missing_commands, 0, "{s:?}");
     assert_eq!(s.logger.missed, 0);
     assert_eq!(run.len(), sim.len());
@@ -76,7 +77,7 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
     let rep: serde_json::Value = serde_json::from_slice(&log.stdout).unwrap();
     for t in ["measurement", "estimate", "command"] {
         assert_eq!(rep[t]["missing"], 0, "{rep}");
-        assert_eq!(rep[t]["last_seq"], 3000, "{rep}");
+        assert_eq!(rep[t]["last_seq"], 4000, "{rep}");
     }
     assert_eq!(rep["corrupt"], 0);
     // Every service reported its health at least once.
@@ -113,8 +114,8 @@ fn lockstep_run_reproduces_the_simulation_bit_for_bit() {
 fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
     let _one = serial();
     let dir = Scratch::new("realtime");
-    let (s, run, sim) = run_and_sim(&dir, "realtime", "sine", "3");
-    assert_eq!(s.cycles, 3001);
+    let (s, run, sim) = run_and_sim(&dir, "realtime", "sine", "4");
+    assert_eq!(s.cycles, 4001);
     assert_eq!(run.len(), sim.len(), "the logger wrote every tick");
     // With no command missed, the run is the simulation to the last bit; a missed command
     // (the VM stalls for milliseconds at times) changes what the plant applies from then on.

@@ -32,9 +32,9 @@ pub struct Eso {
     est: [f64; 3],
     /// Gains of the start phase, and its length in ticks (0: none).
     start_gain: [f64; 3],
-    start_ticks: u32,
+    start_ticks: u64,
     /// Ticks of the start phase left.
-    start_left: u32,
+    start_left: u64,
 }
 
 impl Eso {
@@ -54,7 +54,7 @@ impl Eso {
 
     /// The same observer with a start phase: after each [`Eso::reset`], the poles at
     /// `bandwidth_rad_s` for the first `ticks` corrections.
-    pub fn with_start(self, bandwidth_rad_s: f64, ticks: u32) -> Self {
+    pub fn with_start(self, bandwidth_rad_s: f64, ticks: u64) -> Self {
         Self {
             start_gain: Self::gains(bandwidth_rad_s, self.dt),
             start_ticks: ticks,
@@ -173,6 +173,10 @@ mod tests {
         let mut boosted = Eso::new(3.0, dt).with_start(12.0, 1000);
         let (p, b) = (run(&mut plain, 1500), run(&mut boosted, 1500));
         assert!(b[500] < 0.2 * p[500], "at 0.5 s: {} vs {}", b[500], p[500]);
+        // The phase is the fast observer for exactly its ticks, then it is not.
+        let fast = run(&mut Eso::new(12.0, dt), 1001);
+        assert_eq!(b[..1000], fast[..1000]);
+        assert_ne!(b[1000], fast[1000]);
         // After the phase, the steady gains: from the same state, the same estimates.
         assert_eq!(boosted.start_left, 0);
         plain.pred = boosted.pred;

@@ -54,7 +54,7 @@ pub struct ObserverConfig {
     /// Its bandwidth for the first `rate_observer_start_s` after each (re)start, rad/s: what
     /// the model misses is unknown then, and largest on a rig it gets wrong ([`crate::eso`]).
     pub rate_observer_start_bandwidth_rad_s: Axes<f64>,
-    /// How long the start bandwidth holds, s (0: none).
+    /// How long the start bandwidth holds, s, rounded to whole ticks (0: none).
     pub rate_observer_start_s: f64,
     /// Order of the Levant differentiators that estimate the angle rates.
     pub rate_differentiator: DifferentiatorOrder,
@@ -105,11 +105,17 @@ impl Default for ObserverConfig {
 impl ObserverConfig {
     /// The paper's observer: Levant differentiators on the encoder angles, the rotor reactions
     /// left in `d` for the SMDO (gains as tuned for the paper's law).
+    /// Every key the Levant law uses is pinned here; only the model-based observer's own
+    /// (unused by it) follow the default, so that a default that moves cannot move it.
     pub fn paper() -> Self {
         Self {
             rate_estimator: RateEstimator::Levant,
+            rate_differentiator: DifferentiatorOrder::Second,
+            rate_lipschitz: Axes::new(2.79, 9.06),
             smdo_k1: Axes::new(0.69, 2.73),
             smdo_gamma_s: Axes::new(1.91, 0.633),
+            smdo_input: SmdoInput::Thrust,
+            rate_model_feedforward: false,
             model_rotor_reaction: false,
             ..Self::default()
         }
@@ -270,7 +276,7 @@ impl Gap {
 impl Observer {
     pub fn new(model: Model, cfg: ObserverConfig, dt: f64) -> Result<Self, LtiError> {
         let d = |l: f64| Differentiator::new(cfg.rate_differentiator, l, dt);
-        let start_ticks = (cfg.rate_observer_start_s / dt).round() as u32;
+        let start_ticks = (cfg.rate_observer_start_s / dt).round() as u64;
         let e = |w: f64, start: f64| Eso::new(w, dt).with_start(start, start_ticks);
         let rates = match cfg.rate_estimator {
             RateEstimator::Levant => {
