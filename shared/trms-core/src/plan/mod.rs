@@ -70,9 +70,10 @@ pub struct PlanConfig {
     pub new_plan_steps: u32,
     /// How long a plan counts as new, s.
     pub new_plan_s: f64,
-    /// Put the SMDO's disturbance estimate into the plan's model (a constant acceleration
-    /// over the horizon): the plan then re-plans around what the model misses, e.g. a lost
-    /// share of thrust, instead of leaving all of it to the feedback (offset-free MPC).
+    /// Put the SMDO's disturbance estimate into the plan's model over the horizon (in yaw a
+    /// constant torque, in pitch a balance error that gravity scales by cos(pitch)): the
+    /// plan then re-plans around what the model misses, e.g. a lost share of thrust, instead
+    /// of leaving all of it to the feedback (offset-free MPC).
     pub use_disturbance_estimate: bool,
     /// A new plan starts from the rig's estimated state when it has left the plan by more
     /// than this on either axis, rad (0: never): the plan then describes the recovery the
