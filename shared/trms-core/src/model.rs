@@ -90,9 +90,13 @@ pub struct PlantInputs {
 }
 
 impl PlantInputs {
-    /// The external torques at `pitch`: the constant ones and the balance-shaped one.
+    /// The external torques at `pitch`: the constant ones and the balance-shaped one. No
+    /// cosine where there is no balance-shaped torque (the observer's model, every tick).
     #[inline]
     pub fn load_at(&self, pitch: f64) -> Axes<f64> {
+        if self.pitch_load_per_cos == 0.0 {
+            return self.load_torque;
+        }
         Axes::new(
             self.load_torque.h,
             self.load_torque.v + self.pitch_load_per_cos * pitch.cos(),
