@@ -31,6 +31,34 @@ impl AccelerationTerms {
     }
 }
 
+/// The model linearised at one state and input (see [`Model::linearize`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Linearization {
+    /// [`Model::derivative`] there.
+    pub derivative: [f64; 6],
+    /// `d f / d x` (rows: the derivative of each state; columns: the states).
+    pub state: [[f64; 6]; 6],
+    /// `d f / d duty` ([`Model::duty_gain`]).
+    pub duty: Axes<f64>,
+}
+
+/// The terms of the model at one pitch and rotor state that every equation needs, evaluated
+/// once (see [`Model::point`]): the sine and cosine of the pitch and the rotor polynomials are
+/// most of what the model costs, and one tick asks for them many times over (the plan's
+/// output and its next step, the observer's acceleration terms). Each equation computes from
+/// these exactly what it computed from the angle and rotor itself, so sharing a point changes
+/// no result, bit for bit.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Point {
+    /// The rotor states clamped to the polynomials' fitted range.
+    u: Axes<f64>,
+    /// Rotor speeds `P1(u)`, rad/s.
+    w: Axes<f64>,
+    sv: f64,
+    cv: f64,
+    j_h: f64,
+}
+
 /// Momentum-form plant state `[a_h, a_v, H_h, H_v, u_hh, u_vv]`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MomentumState {
@@ -185,7 +213,12 @@ impl Model {
     /// Thrusts `rho1(x3) = kbal P2(P1(u))` in N (paper eq. 11).
     #[inline]
     pub fn thrust(&self, rotor: Axes<f64>) -> Axes<f64> {
-        let w = self.rotor_speed(rotor);
+        self.thrust_of(self.rotor_speed(rotor))
+    }
+
+    /// [`Model::thrust`] from the rotor speeds.
+    #[inline]
+    fn thrust_of(&self, w: Axes<f64>) -> Axes<f64> {
         Axes::new(
             self.p.kbal * self.p.p_h2.eval(w.h),
             self.p.kbal * self.p.p_v2.eval(w.v),
@@ -207,8 +240,13 @@ impl Model {
     /// `J1 = d rho1 / d x3` in N per unit duty (paper eq. 37), by the chain rule.
     #[inline]
     pub fn thrust_slope(&self, rotor: Axes<f64>) -> Axes<f64> {
-        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
-        let w = self.rotor_speed(u);
+        self.thrust_slope_at(&self.point(0.0, rotor))
+    }
+
+    /// [`Model::thrust_slope`] at a point.
+    #[inline]
+    pub(crate) fn thrust_slope_at(&self, pt: &Point) -> Axes<f64> {
+        let (u, w) = (pt.u, pt.w);
         Axes::new(
             self.p.kbal * self.p.p_h2.eval_derivative(w.h) * self.p.p_h1.eval_derivative(u.h),
             self.p.kbal * self.p.p_v2.eval_derivative(w.v) * self.p.p_v1.eval_derivative(u.v),
@@ -229,10 +267,15 @@ impl Model {
     /// Angular rates from momenta (paper eq. 4).
     #[inline]
     pub fn rates(&self, x: &MomentumState) -> Axes<f64> {
-        let w = self.rotor_speed(x.rotor);
+        self.rates_at(x, &self.point(x.angle.v, x.rotor))
+    }
+
+    /// [`Model::rates`] at `x`'s point.
+    #[inline]
+    fn rates_at(&self, x: &MomentumState, pt: &Point) -> Axes<f64> {
         Axes::new(
-            (x.momentum.h + self.p.j_mr * w.v * x.angle.v.cos()) / self.j_h(x.angle.v),
-            (x.momentum.v + self.p.j_tr * w.h) / self.j_v,
+            (x.momentum.h + self.p.j_mr * pt.w.v * pt.cv) / pt.j_h,
+            (x.momentum.v + self.p.j_tr * pt.w.h) / self.j_v,
         )
     }
 
@@ -251,9 +294,15 @@ impl Model {
 
     #[inline]
     pub fn rate_state(&self, x: &MomentumState) -> RateState {
+        self.rate_state_at(x, &self.point(x.angle.v, x.rotor))
+    }
+
+    /// [`Model::rate_state`] at `x`'s point.
+    #[inline]
+    pub(crate) fn rate_state_at(&self, x: &MomentumState, pt: &Point) -> RateState {
         RateState {
             angle: x.angle,
-            rate: self.rates(x),
+            rate: self.rates_at(x, pt),
             rotor: x.rotor,
         }
     }
@@ -261,14 +310,36 @@ impl Model {
     /// Time derivative of the momentum-form state (paper eq. 1-4).
     #[inline]
     pub fn derivative(&self, x: &[f64; 6], inp: &PlantInputs) -> [f64; 6] {
+        self.derivative_at(x, inp, &self.point_of(x))
+    }
+
+    /// The shared terms at `pitch` and `rotor` ([`Point`]).
+    #[inline]
+    pub(crate) fn point(&self, pitch: f64, rotor: Axes<f64>) -> Point {
+        let (sv, cv) = pitch.sin_cos();
+        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
+        Point {
+            u,
+            w: self.rotor_speed(u),
+            sv,
+            cv,
+            j_h: self.j_h_of(sv, cv),
+        }
+    }
+
+    /// [`Model::point`] of a momentum-form state.
+    #[inline]
+    pub(crate) fn point_of(&self, x: &[f64; 6]) -> Point {
+        self.point(x[1], Axes::new(x[4], x[5]))
+    }
+
+    #[inline]
+    pub(crate) fn derivative_at(&self, x: &[f64; 6], inp: &PlantInputs, pt: &Point) -> [f64; 6] {
         let s = MomentumState::from_array(x);
         let p = &self.p;
-        // Rotor speeds once: they feed both the thrusts and the reaction terms of the rates.
-        let w = self.rotor_speed(s.rotor);
+        let (w, sv, cv, j_h) = (pt.w, pt.sv, pt.cv, pt.j_h);
         let thrust =
             Axes::new(p.kbal * p.p_h2.eval(w.h), p.kbal * p.p_v2.eval(w.v)) * inp.thrust_scale;
-        let (sv, cv) = s.angle.v.sin_cos();
-        let j_h = self.j_h_of(sv, cv);
         let rate = Axes::new(
             (s.momentum.h + p.j_mr * w.v * cv) / j_h,
             (s.momentum.v + p.j_tr * w.h) / self.j_v,
@@ -288,25 +359,51 @@ impl Model {
         ]
     }
 
+    /// [`Model::derivative`] and [`Model::jacobian`] at one point, the shared terms evaluated
+    /// once: the planner linearises each horizon block where its simulation of the block
+    /// starts.
+    pub fn linearize(&self, x: &[f64; 6], inp: &PlantInputs) -> Linearization {
+        let pt = self.point_of(x);
+        Linearization {
+            derivative: self.derivative_at(x, inp, &pt),
+            state: self.jacobian_at(x, inp, &pt),
+            duty: self.duty_gain(),
+        }
+    }
+
     /// Jacobians of [`Model::derivative`]: `(d f / d x, d f / d duty)` (rows: the derivative of
     /// each state; columns: the states, or the duties `h`, `v`), by the chain rule. The planner
     /// linearises the plant along its predicted trajectory with these (finite differences would
     /// cost four times as many model evaluations).
     pub fn jacobian(&self, x: &[f64; 6], inp: &PlantInputs) -> ([[f64; 6]; 6], [[f64; 2]; 6]) {
+        let a = self.jacobian_at(x, inp, &self.point_of(x));
+        let g = self.duty_gain();
+        let mut b = [[0.0; 2]; 6];
+        b[4][0] = g.h;
+        b[5][1] = g.v;
+        (a, b)
+    }
+
+    /// `d f / d duty`'s only entries: the duties enter the rotor lags alone, `1 / T` each
+    /// (rows 4 and 5, columns h and v); every other entry is zero.
+    #[inline]
+    pub fn duty_gain(&self) -> Axes<f64> {
+        Axes::new(1.0 / self.p.t_tr, 1.0 / self.p.t_mr)
+    }
+
+    fn jacobian_at(&self, x: &[f64; 6], inp: &PlantInputs, pt: &Point) -> [[f64; 6]; 6] {
         let s = MomentumState::from_array(x);
         let p = &self.p;
-        let clamp = |u: f64| u.clamp(-1.0, 1.0);
         // d(clamped u)/du: the polynomials see the clamped input.
         let inside = |u: f64| if (-1.0..=1.0).contains(&u) { 1.0 } else { 0.0 };
-        let (uh, uv) = (clamp(s.rotor.h), clamp(s.rotor.v));
-        let (w_h, w_v) = (p.p_h1.eval(uh), p.p_v1.eval(uv));
+        let (uh, uv) = (pt.u.h, pt.u.v);
+        let (w_h, w_v) = (pt.w.h, pt.w.v);
         let dw_h = p.p_h1.eval_derivative(uh) * inside(s.rotor.h);
         let dw_v = p.p_v1.eval_derivative(uv) * inside(s.rotor.v);
         let f_h = p.kbal * p.p_h2.eval(w_h) * inp.thrust_scale.h;
         let df_h = p.kbal * p.p_h2.eval_derivative(w_h) * dw_h * inp.thrust_scale.h;
         let df_v = p.kbal * p.p_v2.eval_derivative(w_v) * dw_v * inp.thrust_scale.v;
-        let (sv, cv) = s.angle.v.sin_cos();
-        let j_h = self.j_h_of(sv, cv);
+        let (sv, cv, j_h) = (pt.sv, pt.cv, pt.j_h);
         let dj_h = 2.0 * (self.d - self.e) * sv * cv;
         let om_h = (s.momentum.h + p.j_mr * w_v * cv) / j_h;
         // Partials of the rates: Omega_h(a_v, H_h, u_vv), Omega_v(H_v, u_hh).
@@ -336,25 +433,27 @@ impl Model {
         a[3][5] = df_v * p.l_m - k * 2.0 * om_h * dom_h_duv * cs;
         a[4][4] = -1.0 / p.t_tr;
         a[5][5] = -1.0 / p.t_mr;
-        let mut b = [[0.0; 2]; 6];
-        b[4][0] = 1.0 / p.t_tr;
-        b[5][1] = 1.0 / p.t_mr;
-        (a, b)
+        a
     }
 
     /// `f1(x1, x2)` of the control model (paper eq. 9); needs the main rotor speed for the
     /// gyroscopic term, hence the rotor state.
     #[inline]
     pub fn f1(&self, angle: Axes<f64>, rate: Axes<f64>, rotor: Axes<f64>) -> Axes<f64> {
+        self.f1_at(angle, rate, &self.point(angle.v, rotor))
+    }
+
+    /// [`Model::f1`] at the point of `angle.v` and the rotors.
+    #[inline]
+    fn f1_at(&self, angle: Axes<f64>, rate: Axes<f64>, pt: &Point) -> Axes<f64> {
         let p = &self.p;
-        let w_v = self.rotor_speed(rotor).v;
-        let (sv, cv) = angle.v.sin_cos();
+        let (w_v, sv, cv) = (pt.w.v, pt.sv, pt.cv);
         let s2 = (2.0 * angle.v).sin();
         Axes::new(
             (-p.f_h * rate.h
                 - p.j_mr * w_v * rate.v * sv
                 - rate.h * rate.v * (self.d - self.e) * s2)
-                / self.j_h(angle.v),
+                / pt.j_h,
             (-p.f_v * rate.v + p.g * ((self.a - self.b) * cv - self.c * sv)
                 - rate.h * rate.h * self.centrifugal * cv * sv)
                 / self.j_v,
@@ -366,11 +465,15 @@ impl Model {
     /// applied duty, so the observer can remove them from what the SMDO has to estimate.
     #[inline]
     pub fn rotor_reaction(&self, pitch: f64, rotor: Axes<f64>, duty: Axes<f64>) -> Axes<f64> {
+        self.rotor_reaction_at(&self.point(pitch, rotor), duty)
+    }
+
+    #[inline]
+    fn rotor_reaction_at(&self, pt: &Point, duty: Axes<f64>) -> Axes<f64> {
         let p = &self.p;
-        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
+        let u = pt.u;
         Axes::new(
-            p.j_mr / p.t_mr * (duty.v - u.v) * p.p_v1.eval_derivative(u.v) * pitch.cos()
-                / self.j_h(pitch),
+            p.j_mr / p.t_mr * (duty.v - u.v) * p.p_v1.eval_derivative(u.v) * pt.cv / pt.j_h,
             p.j_tr / p.t_tr * (duty.h - u.h) * p.p_h1.eval_derivative(u.h) / self.j_v,
         )
     }
@@ -388,22 +491,35 @@ impl Model {
     /// gets the sum without evaluating the model twice.
     #[inline]
     pub fn acceleration_terms(&self, x: &RateState, duty: Axes<f64>) -> AccelerationTerms {
+        self.acceleration_terms_at(x, duty, &self.point(x.angle.v, x.rotor))
+    }
+
+    /// [`Model::acceleration_terms`] at `x`'s point.
+    #[inline]
+    pub(crate) fn acceleration_terms_at(
+        &self,
+        x: &RateState,
+        duty: Axes<f64>,
+        pt: &Point,
+    ) -> AccelerationTerms {
         AccelerationTerms {
-            f1: self.f1(x.angle, x.rate, x.rotor),
-            g1: self.g1(x.angle.v),
-            thrust: self.thrust(x.rotor),
-            inertia: Axes::new(self.j_h(x.angle.v), self.j_v),
-            reaction: self.rotor_reaction(x.angle.v, x.rotor, duty),
+            f1: self.f1_at(x.angle, x.rate, pt),
+            g1: self.g1_at(pt),
+            thrust: self.thrust_of(pt.w),
+            inertia: Axes::new(pt.j_h, self.j_v),
+            reaction: self.rotor_reaction_at(pt, duty),
         }
     }
 
     /// Diagonal of `g1(x1)` (paper eq. 10), in 1/(kg m): angular acceleration per newton.
     #[inline]
     pub fn g1(&self, pitch: f64) -> Axes<f64> {
-        Axes::new(
-            self.p.l_t * pitch.cos() / self.j_h(pitch),
-            self.p.l_m / self.j_v,
-        )
+        self.g1_at(&self.point(pitch, Axes::splat(0.0)))
+    }
+
+    #[inline]
+    fn g1_at(&self, pt: &Point) -> Axes<f64> {
+        Axes::new(self.p.l_t * pt.cv / pt.j_h, self.p.l_m / self.j_v)
     }
 
     /// Rotor time constants `(T_tr, T_mr)`; `g2 = diag(1/T)` and `f2 = -x3/T`.
@@ -587,6 +703,44 @@ mod tests {
                     (fd - b[i][j]).abs() < 1e-5 * (1.0 + fd.abs()),
                     "B[{i}][{j}]"
                 );
+            }
+        }
+    }
+
+    /// The linearisation the planner takes at each horizon block is the derivative and the
+    /// Jacobians evaluated on their own, bit for bit, over states inside and outside the
+    /// rotors' clamp; the duty's input matrix has no entry but the duty gains.
+    #[test]
+    fn linearize_is_derivative_and_jacobian_bit_for_bit() {
+        let m = Model::default();
+        for (i, x) in [
+            [0.3, -0.25, 0.004, -0.002, 0.35, 0.8],
+            [-1.2, 1.1, -0.03, 0.02, -1.3, 1.2],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let inp = PlantInputs {
+                duty: Axes::new(0.2, -0.4 * i as f64),
+                thrust_scale: Axes::new(1.0, 0.8),
+                load_torque: Axes::new(0.001, -0.002),
+                pitch_load_per_cos: 0.01 * i as f64,
+            };
+            let lin = m.linearize(&x, &inp);
+            let (a, b) = m.jacobian(&x, &inp);
+            assert_eq!(
+                lin.derivative.map(f64::to_bits),
+                m.derivative(&x, &inp).map(f64::to_bits)
+            );
+            for r in 0..6 {
+                assert_eq!(lin.state[r].map(f64::to_bits), a[r].map(f64::to_bits));
+                let want = match r {
+                    4 => [lin.duty.h, 0.0],
+                    5 => [0.0, lin.duty.v],
+                    _ => [0.0, 0.0],
+                };
+                assert_eq!(b[r], want, "B row {r}");
             }
         }
     }

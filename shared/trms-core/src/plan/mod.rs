@@ -24,7 +24,7 @@ pub mod solve;
 
 use crate::axes::Axes;
 use crate::control::{ActuatorLimits, ThrustMap};
-use crate::model::{Model, RateState};
+use crate::model::{Model, Point, RateState};
 use crate::reference::Segment;
 use runner::{SolveRunner, Worker};
 use serde::{Deserialize, Serialize};
@@ -318,24 +318,24 @@ impl Planner {
             self.load = Axes::new(torque.h, torque.v / pitch.cos().max(COS_FLOOR));
         }
         while self.next_k < k {
-            self.tick(segment(self.next_k));
+            // Catching up: the ticks without output.
+            self.boundaries(segment(self.next_k));
+            let pt = self.model.point_of(&self.x);
+            self.tick_after_sample(&pt);
         }
-        let out = self.current(segment(k));
+        self.boundaries(segment(k));
+        // The model's terms at the plan's state once, for the output and the next step.
+        let pt = self.model.point_of(&self.x);
+        let out = self.output(k, &pt);
         self.last_angle = out.angle;
         if self.next_k == k {
-            self.tick_after_sample();
+            self.tick_after_sample(&pt);
         }
         out
     }
 
-    /// Tick `next_k` without output (catching up).
-    fn tick(&mut self, segment: (u64, Segment)) {
-        self.current(segment);
-        self.tick_after_sample();
-    }
-
-    /// Handles block and segment boundaries at `next_k` and returns the plan there.
-    fn current(&mut self, segment: (u64, Segment)) -> PlanSample {
+    /// Handles block and segment boundaries at `next_k`.
+    fn boundaries(&mut self, segment: (u64, Segment)) {
         let k = self.next_k;
         if segment.0 != self.segment_index || segment.1 != self.segment {
             self.u_next = self.duty_at_tick(k);
@@ -346,15 +346,15 @@ impl Planner {
         } else if k == self.block_k + self.block_ticks {
             self.adopt(k);
         }
-        self.output(k)
     }
 
-    /// One unit of the running iteration, then the plan state one tick on.
-    fn tick_after_sample(&mut self) {
+    /// One unit of the running iteration, then the plan state one tick on; `pt` is the
+    /// model's point at the plan's state.
+    fn tick_after_sample(&mut self, pt: &Point) {
         let k = self.next_k;
         self.solve.tick(&self.model, &self.weights);
         let ramp = (self.duty_at_tick(k), self.duty_at_tick(k + 1));
-        self.x = solve::step_tick(&self.model, &self.x, ramp, self.load, self.dt);
+        self.x = solve::step_tick_at(&self.model, &self.x, pt, ramp, self.load, self.dt);
         self.next_k = k + 1;
     }
 
@@ -418,14 +418,15 @@ impl Planner {
             .clamp(u.map(|x| if x.is_finite() { x } else { 0.0 }))
     }
 
-    fn output(&self, k: u64) -> PlanSample {
+    /// The plan at tick `k`, from the model's point `pt` at the plan's state.
+    fn output(&self, k: u64, pt: &Point) -> PlanSample {
         let m = &self.model;
-        let st = m.rate_state(&crate::model::MomentumState::from_array(&self.x));
+        let st = m.rate_state_at(&crate::model::MomentumState::from_array(&self.x), pt);
         let duty = self.duty_at_tick(k);
         let inp = solve::plan_inputs(duty, self.load);
         let load = inp.load_at(st.angle.v);
-        let slope = m.thrust_slope(st.rotor);
-        let terms = m.acceleration_terms(&st, duty);
+        let slope = m.thrust_slope_at(pt);
+        let terms = m.acceleration_terms_at(&st, duty, pt);
         PlanSample {
             angle: st.angle,
             rate: st.rate,

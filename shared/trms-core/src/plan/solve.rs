@@ -22,7 +22,7 @@
 
 use super::qp::BoxQp;
 use crate::axes::Axes;
-use crate::model::{Model, PlantInputs};
+use crate::model::{Model, PlantInputs, Point};
 use crate::reference::Segment;
 
 /// Horizon length in blocks.
@@ -113,6 +113,46 @@ const fn interp_table() -> [Interp; BLOCKS + 1] {
 
 const INTERP: [Interp; BLOCKS + 1] = interp_table();
 
+/// Decision variables that boundaries `0..=b` depend on, `ACTIVE[b]`: the knots their
+/// interpolation reaches (both axes of each), a prefix of the variables since the knots come
+/// in order. The sensitivities of the angles at those boundaries to every later variable are
+/// exact zeros.
+const fn active_table() -> [usize; BLOCKS + 1] {
+    let mut t = [0; BLOCKS + 1];
+    let mut b = 0;
+    let mut reach = 0;
+    while b <= BLOCKS {
+        let w = INTERP[b];
+        let last = if w.a.0 > w.b.0 { w.a.0 } else { w.b.0 };
+        if b > 0 && last + 1 > reach {
+            reach = last + 1;
+        }
+        t[b] = 2 * reach;
+        b += 1;
+    }
+    t
+}
+
+const ACTIVE: [usize; BLOCKS + 1] = active_table();
+
+/// The first row of the angle sensitivities `M` (`2 (b - 1) + axis` for boundary `b`) in
+/// which variable `i` can be nonzero: the first boundary whose [`ACTIVE`] prefix includes it.
+const fn first_row_table() -> [usize; NV] {
+    let mut t = [0; NV];
+    let mut i = 0;
+    while i < NV {
+        let mut b = 1;
+        while ACTIVE[b] <= i {
+            b += 1;
+        }
+        t[i] = 2 * (b - 1);
+        i += 1;
+    }
+    t
+}
+
+const FIRST_ROW: [usize; NV] = first_row_table();
+
 /// Duty at horizon boundary `b` for first duty `u0` and knots `z`.
 #[inline]
 pub fn duty_at(b: usize, u0: Axes<f64>, z: &[Axes<f64>; NK]) -> Axes<f64> {
@@ -132,12 +172,25 @@ pub fn shift(u0: Axes<f64>, z: &[Axes<f64>; NK]) -> [Axes<f64>; NK] {
 pub fn step_tick(
     model: &Model,
     x: &[f64; 6],
+    ramp: (Axes<f64>, Axes<f64>),
+    load: Axes<f64>,
+    dt: f64,
+) -> [f64; 6] {
+    step_tick_at(model, x, &model.point_of(x), ramp, load, dt)
+}
+
+/// [`step_tick`] given the model's point at `x` (which the plan's output shares).
+#[inline]
+pub(crate) fn step_tick_at(
+    model: &Model,
+    x: &[f64; 6],
+    pt: &Point,
     (u0, u1): (Axes<f64>, Axes<f64>),
     load: Axes<f64>,
     dt: f64,
 ) -> [f64; 6] {
     let inp = |duty| plan_inputs(duty, load);
-    let k1 = model.derivative(x, &inp(u0));
+    let k1 = model.derivative_at(x, &inp(u0), pt);
     let k2 = model.derivative(&add(x, &k1, dt / 2.0), &inp(u0 + (u1 - u0) * 0.5));
     add(x, &k2, dt)
 }
@@ -164,17 +217,38 @@ pub fn simulate_block(
     duration_s: f64,
     steps: usize,
 ) -> [f64; 6] {
+    let first = model.derivative(x, &block_inputs(u0, u1, load, 0.0));
+    simulate_block_from(model, x, first, (u0, u1), load, duration_s, steps)
+}
+
+/// The inputs at fraction `a` of a block's ramp `u0 -> u1`.
+#[inline]
+fn block_inputs(u0: Axes<f64>, u1: Axes<f64>, load: Axes<f64>, a: f64) -> PlantInputs {
+    plan_inputs(u0 + (u1 - u0) * a, load)
+}
+
+/// [`simulate_block`] given the derivative at its start, `first` (the model at
+/// `block_inputs(u0, u1, load, 0.0)`), which a caller that linearises there has already.
+fn simulate_block_from(
+    model: &Model,
+    x: &[f64; 6],
+    first: [f64; 6],
+    (u0, u1): (Axes<f64>, Axes<f64>),
+    load: Axes<f64>,
+    duration_s: f64,
+    steps: usize,
+) -> [f64; 6] {
     let h = duration_s / steps as f64;
-    let inp = |a: f64| plan_inputs(u0 + (u1 - u0) * a, load);
+    let inp = |a: f64| block_inputs(u0, u1, load, a);
     let mut x = *x;
     for s in 0..steps {
         let a0 = s as f64 / steps as f64;
-        let (ia, ib, ic) = (
-            inp(a0),
-            inp(a0 + 0.5 / steps as f64),
-            inp(a0 + 1.0 / steps as f64),
-        );
-        let k1 = model.derivative(&x, &ia);
+        let (ib, ic) = (inp(a0 + 0.5 / steps as f64), inp(a0 + 1.0 / steps as f64));
+        let k1 = if s == 0 {
+            first
+        } else {
+            model.derivative(&x, &inp(a0))
+        };
         let k2 = model.derivative(&add(&x, &k1, h / 2.0), &ib);
         let k3 = model.derivative(&add(&x, &k2, h / 2.0), &ib);
         let k4 = model.derivative(&add(&x, &k3, h), &ic);
@@ -375,47 +449,63 @@ impl Solve {
     }
 
     /// Simulates horizon block `b`, linearises it and extends the sensitivities.
+    ///
+    /// The sensitivities' columns of knots that no boundary up to `b + 1` has reached yet
+    /// are exact zeros and are left out of the products ([`ACTIVE`]), as are the zero
+    /// entries of the duty's input matrix (the duties enter the rotor lags alone): each
+    /// remaining sum still adds its terms in the same order, and what is left out would add
+    /// only zeros, so the result is bit for bit the full products'.
     fn horizon_block(&mut self, model: &Model, wts: &Weights, b: usize) {
         let (ua, ub) = (
             duty_at(b, self.u0, &self.z),
             duty_at(b + 1, self.u0, &self.z),
         );
-        let (ac, bc) = model.jacobian(&self.x, &plan_inputs(ua, self.load));
-        self.x = simulate_block(model, &self.x, (ua, ub), self.load, self.block_s, SUBSTEPS);
+        // Linearised where the block's simulation starts; the matrices do not depend on the
+        // duty, the simulation's first stage is this derivative.
+        let lin = model.linearize(&self.x, &block_inputs(ua, ub, self.load, 0.0));
+        self.x = simulate_block_from(
+            model,
+            &self.x,
+            lin.derivative,
+            (ua, ub),
+            self.load,
+            self.block_s,
+            SUBSTEPS,
+        );
         // Discretisation: Ad = I + AT + (AT)^2/2 + (AT)^3/6; first-order-hold input matrices
-        // B0 = T (I/2 + AT/6 + (AT)^2/24) B, B1 = T (I/2 + AT/3 + (AT)^2/8) B.
+        // B0 = T (I/2 + AT/6 + (AT)^2/24) B, B1 = T (I/2 + AT/3 + (AT)^2/8) B, where B's
+        // only entries are the duty gains at rows 4 (h) and 5 (v).
         let t = self.block_s;
-        let at: M6 = std::array::from_fn(|i| std::array::from_fn(|j| ac[i][j] * t));
+        let at: M6 = std::array::from_fn(|i| std::array::from_fn(|j| lin.state[i][j] * t));
         let at2 = mul6(&at, &at);
         let at3 = mul6(&at2, &at);
         let mut ad = [[0.0; 6]; 6];
-        let mut p0 = [[0.0; 6]; 6];
-        let mut p1 = [[0.0; 6]; 6];
         for i in 0..6 {
             for j in 0..6 {
                 let id = if i == j { 1.0 } else { 0.0 };
                 ad[i][j] = id + at[i][j] + at2[i][j] / 2.0 + at3[i][j] / 6.0;
-                p0[i][j] = t * (id / 2.0 + at[i][j] / 6.0 + at2[i][j] / 24.0);
-                p1[i][j] = t * (id / 2.0 + at[i][j] / 3.0 + at2[i][j] / 8.0);
             }
         }
         let mut b0 = [[0.0; 2]; 6];
         let mut b1 = [[0.0; 2]; 6];
         for i in 0..6 {
-            for a in 0..2 {
-                for k in 0..6 {
-                    b0[i][a] += p0[i][k] * bc[k][a];
-                    b1[i][a] += p1[i][k] * bc[k][a];
-                }
+            for (a, (j, gain)) in [(4, lin.duty.h), (5, lin.duty.v)].into_iter().enumerate() {
+                let id = if i == j { 1.0 } else { 0.0 };
+                let p0 = t * (id / 2.0 + at[i][j] / 6.0 + at2[i][j] / 24.0);
+                let p1 = t * (id / 2.0 + at[i][j] / 3.0 + at2[i][j] / 8.0);
+                // 0.0 + x: the full product's sum starts at +0.
+                b0[i][a] = 0.0 + p0 * gain;
+                b1[i][a] = 0.0 + p1 * gain;
             }
         }
         // S <- Ad S + B0 E_b + B1 E_{b+1}.
+        let cols = ACTIVE[b + 1];
         let mut s = [[0.0; NV]; 6];
         for (i, row) in s.iter_mut().enumerate() {
             for k in 0..6 {
                 let a = ad[i][k];
                 if a != 0.0 {
-                    for (r, sk) in row.iter_mut().zip(&self.s[k]) {
+                    for (r, sk) in row[..cols].iter_mut().zip(&self.s[k][..cols]) {
                         *r += a * sk;
                     }
                 }
@@ -449,16 +539,18 @@ impl Solve {
     /// Rows `from..from + HESSIAN_ROWS_PER_UNIT` of `M' W M` (and their mirror).
     ///
     /// Row by row of `M` (an update of the whole Hessian row at once, which vectorises),
-    /// skipping the rows where knot `i` has no effect yet: each sum still adds its terms in
-    /// the order of `r`, and a skipped term is an exact zero, so the result is bit for bit
-    /// the plain triple loop's.
+    /// skipping the rows of `M` where variable `i` has no effect yet and, in each, the
+    /// columns of variables that have none ([`FIRST_ROW`], [`ACTIVE`]): each sum still adds
+    /// its terms in the order of `r`, and a skipped term is an exact zero, so the result is
+    /// bit for bit the plain triple loop's.
     fn hessian_rows(&mut self, from: usize) {
         for i in from..(from + HESSIAN_ROWS_PER_UNIT).min(NV) {
             let mut row = [0.0; NV];
-            for r in 0..2 * BLOCKS {
+            for r in FIRST_ROW[i]..2 * BLOCKS {
                 let wm = self.w[r] * self.m[r][i];
                 if wm != 0.0 {
-                    for (h, m) in row[i..].iter_mut().zip(&self.m[r][i..]) {
+                    let cols = ACTIVE[r / 2 + 1];
+                    for (h, m) in row[i..cols].iter_mut().zip(&self.m[r][i..cols]) {
                         *h += wm * m;
                     }
                 }
@@ -475,7 +567,8 @@ impl Solve {
     fn gradient_and_bounds(&mut self, wts: &Weights) {
         for i in 0..NV {
             let mut g = 0.0;
-            for r in 0..2 * BLOCKS {
+            // Earlier rows of `M` are zero in column `i` (see `hessian_rows`).
+            for r in FIRST_ROW[i]..2 * BLOCKS {
                 g += self.w[r] * self.m[r][i] * self.res[r];
             }
             self.qp.g[i] = g;
@@ -532,6 +625,32 @@ mod tests {
         // Shifting by one block keeps a ramp's values.
         let s = shift(u0, &z);
         assert!((s[6].h - duty_at(9, u0, &z).h).abs() < 1e-12);
+    }
+
+    /// The prefixes of variables that the boundaries reach, and the first row of each
+    /// variable, agree with the interpolation weights: a boundary's duty has no weight on a
+    /// variable outside its prefix, and the boundary that first reaches a variable gives it
+    /// weight.
+    #[test]
+    fn the_active_prefixes_follow_the_interpolation() {
+        let weight = |b: usize, knot: usize| {
+            let w = INTERP[b];
+            [w.a, w.b]
+                .into_iter()
+                .filter(|&(k, wk)| k == knot && wk != 0.0)
+                .count()
+        };
+        for b in 0..=BLOCKS {
+            let reached = (0..=b).flat_map(|bb| (0..NK).filter(move |&k| weight(bb, k) > 0));
+            let prefix = reached.map(|k| 2 * (k + 1)).max().unwrap_or(0);
+            assert_eq!(ACTIVE[b], prefix, "boundary {b}");
+        }
+        assert_eq!(ACTIVE[BLOCKS], NV);
+        for i in 0..NV {
+            let b = FIRST_ROW[i] / 2 + 1;
+            assert!(weight(b, i / 2) > 0, "variable {i}: first boundary {b}");
+            assert!(b == 1 || ACTIVE[b - 1] <= i, "variable {i}");
+        }
     }
 
     /// The plan's tick by the midpoint rule stays on the RK4 trajectory: a second of a hard
