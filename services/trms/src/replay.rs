@@ -123,27 +123,26 @@ pub struct Log {
     pub counts: LogCounts,
 }
 
-/// A frame as the replay files it.
+/// A frame as the replay files it: one of the topics it replays (measurement, estimate,
+/// command: the index of its queue), or a command the controller did not compute (a rogue
+/// publisher), or nothing (the end-of-run markers). The frame itself stays where it is, to be
+/// moved once into where it is kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Record {
-    Measurement(MeasurementV1),
-    Estimate(EstimateV2),
-    Command(CommandV2),
-    /// A command the controller did not compute (a rogue publisher).
+    Topic(usize, u64),
     Foreign,
 }
 
-/// `None` for the end-of-run markers.
-fn record(f: Frame) -> Option<Record> {
-    match f {
-        Frame::Measurement(m) if !m.stamp.is_end_of_run() => Some(Record::Measurement(m)),
-        Frame::Estimate(e) if !e.stamp.is_end_of_run() => Some(Record::Estimate(e)),
-        Frame::Command(c) if !c.stamp.is_end_of_run() => Some(if c.from_controller() {
-            Record::Command(c)
-        } else {
-            Record::Foreign
-        }),
-        _ => None,
-    }
+fn record(f: &Frame) -> Option<Record> {
+    let (topic, stamp) = match f {
+        Frame::Measurement(m) => (0, m.stamp),
+        Frame::Estimate(e) => (1, e.stamp),
+        Frame::Command(c) if !c.from_controller() && !c.stamp.is_end_of_run() => {
+            return Some(Record::Foreign)
+        }
+        Frame::Command(c) => (2, c.stamp),
+    };
+    (!stamp.is_end_of_run()).then_some(Record::Topic(topic, stamp.seq))
 }
 
 /// Streams `samples.bin`, `samples.1.bin`, ... of a run directory through `f`, in log order,
@@ -193,12 +192,12 @@ pub fn load(dir: &Path) -> anyhow::Result<Log> {
     let mut log = Log::default();
     let mut foreign = 0;
     let counts = read_segments(dir, |f| {
-        match record(f) {
-            Some(Record::Measurement(m)) => log.meas.push(m),
-            Some(Record::Estimate(e)) => log.est.push(e),
-            Some(Record::Command(c)) => log.cmd.push(c),
-            Some(Record::Foreign) => foreign += 1,
-            None => {}
+        match (record(&f), f) {
+            (Some(Record::Foreign), _) => foreign += 1,
+            (None, _) => {}
+            (Some(Record::Topic(..)), Frame::Measurement(m)) => log.meas.push(m),
+            (Some(Record::Topic(..)), Frame::Estimate(e)) => log.est.push(e),
+            (Some(Record::Topic(..)), Frame::Command(c)) => log.cmd.push(c),
         }
         ControlFlow::Continue(())
     })?;
@@ -297,15 +296,13 @@ impl Join {
         if self.unsorted {
             return;
         }
-        let Some(rec) = record(f) else { return };
-        let (topic, seq) = match &rec {
-            Record::Measurement(m) => (0, m.stamp.seq),
-            Record::Estimate(e) => (1, e.stamp.seq),
-            Record::Command(c) => (2, c.stamp.seq),
-            Record::Foreign => {
+        let (topic, seq) = match record(&f) {
+            Some(Record::Topic(topic, seq)) => (topic, seq),
+            Some(Record::Foreign) => {
                 self.foreign_commands += 1;
                 return;
             }
+            None => return,
         };
         let late = self.done.is_some_and(|d| seq <= d);
         if late || self.last[topic].is_some_and(|l| l >= seq) {
@@ -314,14 +311,13 @@ impl Join {
         }
         self.last[topic] = Some(seq);
         self.horizon = self.horizon.max(seq);
-        match rec {
-            Record::Measurement(m) => {
+        match f {
+            Frame::Measurement(m) => {
                 self.measurements += 1;
                 self.meas.push_back(m);
             }
-            Record::Estimate(e) => self.est.push_back(e),
-            Record::Command(c) => self.cmd.push_back(c),
-            Record::Foreign => {}
+            Frame::Estimate(e) => self.est.push_back(e),
+            Frame::Command(c) => self.cmd.push_back(c),
         }
         self.held_peak = self
             .held_peak
@@ -347,10 +343,20 @@ impl Join {
             if !(settled(&mut self.meas, k, known) && settled(&mut self.cmd, k, known)) {
                 return;
             }
-            let (m, c) = (take(&mut self.meas, k), take(&mut self.cmd, k));
-            if let Some(e) = self.est.pop_front() {
-                r.tick(k, &e, m.as_ref(), c.as_ref());
+            // Replayed where the queues hold them (a sample is some 150 bytes: copying each
+            // out of its queue cost more than a tenth of a replay's time).
+            let (m, c) = (at_front(&self.meas, k), at_front(&self.cmd, k));
+            let (had_m, had_c) = (m.is_some(), c.is_some());
+            if let Some(e) = self.est.front() {
+                r.tick(k, e, m, c);
                 self.done = Some(k);
+            }
+            self.est.pop_front();
+            if had_m {
+                self.meas.pop_front();
+            }
+            if had_c {
+                self.cmd.pop_front();
             }
         }
     }
@@ -365,12 +371,9 @@ fn settled<T: Sample>(q: &mut VecDeque<T>, k: u64, ended: bool) -> bool {
     ended || !q.is_empty()
 }
 
-fn take<T: Sample>(q: &mut VecDeque<T>, k: u64) -> Option<T> {
-    if q.front().is_some_and(|x| x.stamp().seq == k) {
-        q.pop_front()
-    } else {
-        None
-    }
+/// The queue's first sample if it is of seq `k`.
+fn at_front<T: Sample>(q: &VecDeque<T>, k: u64) -> Option<&T> {
+    q.front().filter(|x| x.stamp().seq == k)
 }
 
 /// The first recomputed value that is not the recorded one.
