@@ -59,6 +59,20 @@ pub(crate) struct Point {
     j_h: f64,
 }
 
+impl Point {
+    /// `cos(pitch)`.
+    #[inline]
+    pub(crate) fn cos_pitch(&self) -> f64 {
+        self.cv
+    }
+
+    /// `J_h(pitch)`, kg m^2.
+    #[inline]
+    pub(crate) fn j_h(&self) -> f64 {
+        self.j_h
+    }
+}
+
 /// Momentum-form plant state `[a_h, a_v, H_h, H_v, u_hh, u_vv]`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MomentumState {
@@ -216,6 +230,12 @@ impl Model {
         self.thrust_of(self.rotor_speed(rotor))
     }
 
+    /// [`Model::thrust`] at a point.
+    #[inline]
+    pub(crate) fn thrust_at(&self, pt: &Point) -> Axes<f64> {
+        self.thrust_of(pt.w)
+    }
+
     /// [`Model::thrust`] from the rotor speeds.
     #[inline]
     fn thrust_of(&self, w: Axes<f64>) -> Axes<f64> {
@@ -254,14 +274,18 @@ impl Model {
     }
 
     /// The share of the angle rates that the rotors' spin gives (the rotor terms of
-    /// [`Model::rates`]): the main rotor's in yaw, the tail rotor's in pitch, rad/s. One
-    /// `sin_cos` for both the inertia and the projection: a control law calls it every tick.
+    /// [`Model::rates`]): the main rotor's in yaw, the tail rotor's in pitch, rad/s.
     #[inline]
     pub fn reaction_rate(&self, pitch: f64, rotor: Axes<f64>) -> Axes<f64> {
-        let w = self.rotor_speed(rotor);
-        let (s, c) = pitch.sin_cos();
-        let j_h = self.j_h_of(s, c);
-        Axes::new(self.p.j_mr * w.v * c / j_h, self.p.j_tr * w.h / self.j_v)
+        self.reaction_rate_at(&self.point(pitch, rotor))
+    }
+
+    #[inline]
+    pub(crate) fn reaction_rate_at(&self, pt: &Point) -> Axes<f64> {
+        Axes::new(
+            self.p.j_mr * pt.w.v * pt.cv / pt.j_h,
+            self.p.j_tr * pt.w.h / self.j_v,
+        )
     }
 
     /// Angular rates from momenta (paper eq. 4).

@@ -37,7 +37,9 @@ fn on_the_plan_the_law_returns_the_planned_duty() {
         thrust_rate: m.thrust_slope(rotor) * (duty - rotor) / t,
         reaction: Axes::splat(0.0),
         disturbance: Axes::splat(0.0),
-    };
+        ..Default::default()
+    }
+    .with_model_terms(&m);
     let r = RefSample {
         raw: e.angle,
         pos: plan.angle,
@@ -152,7 +154,8 @@ fn the_reactions_fast_kicks_are_left_out_of_the_rate_error() {
         rotor,
         thrust: m.thrust(rotor),
         ..Default::default()
-    };
+    }
+    .with_model_terms(&m);
     let r = RefSample {
         raw: plan.angle,
         pos: plan.angle,

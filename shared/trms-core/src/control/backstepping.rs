@@ -17,6 +17,7 @@ use super::{ActuatorLimits, ThrustMap};
 use crate::axes::Axes;
 use crate::levant::Levant1;
 use crate::lti::{second_order_lowpass, DiscreteLti, LtiError};
+use crate::model::Point;
 use crate::observer::Estimate;
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
@@ -128,9 +129,15 @@ impl Backstepping {
     /// `g1` with `cos(pitch)` bounded below, so its inverse never divides by zero.
     #[inline]
     pub fn guarded_g1(&self, pitch: f64) -> Axes<f64> {
+        self.guarded_g1_of(pitch.cos(), self.map.model.j_h(pitch))
+    }
+
+    /// [`Backstepping::guarded_g1`] from `cos(pitch)` and `J_h(pitch)` (a plan has them).
+    #[inline]
+    pub fn guarded_g1_of(&self, cos_pitch: f64, j_h: f64) -> Axes<f64> {
         let m = &self.map.model;
-        let c = pitch.cos().max(self.map.limits.cos_pitch_min);
-        Axes::new(m.p.l_t * c / m.j_h(pitch), m.p.l_m / m.j_v)
+        let c = cos_pitch.max(self.map.limits.cos_pitch_min);
+        Axes::new(m.p.l_t * c / j_h, m.p.l_m / m.j_v)
     }
 
     pub fn limits(&self) -> &ActuatorLimits {
@@ -147,14 +154,29 @@ impl Backstepping {
         surface: Axes<f64>,
         planned: Option<(Axes<f64>, Axes<f64>)>,
     ) -> Axes<f64> {
+        let pt = self.map.model.point(est.angle.v, est.rotor);
+        self.step_at(est, &pt, delta1, surface, planned)
+    }
+
+    /// [`Backstepping::step`] given the model's point at the estimate's pitch and rotors
+    /// (which the law shares).
+    #[inline]
+    pub(crate) fn step_at(
+        &mut self,
+        est: &Estimate,
+        pt: &Point,
+        delta1: Axes<f64>,
+        surface: Axes<f64>,
+        planned: Option<(Axes<f64>, Axes<f64>)>,
+    ) -> Axes<f64> {
         let delta1_dot = match planned {
             Some((thrust, thrust_rate)) => thrust_rate + self.slope.step(delta1 - thrust),
             None => self.slope.step(delta1),
         };
         let m = &self.map.model;
-        let rho1 = m.thrust(est.rotor);
+        let rho1 = m.thrust_at(pt);
         let j1 = self.map.guarded_slope(est.rotor);
-        let g1 = self.guarded_g1(est.angle.v);
+        let g1 = self.guarded_g1_of(pt.cos_pitch(), pt.j_h());
         let z = delta1 - rho1;
         // g2 = 1/T and f2 = -x3/T, so g2^-1 (-f2 + w) = x3 + T w.
         let u = est.rotor

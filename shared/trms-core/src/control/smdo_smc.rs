@@ -22,7 +22,7 @@ use super::backstepping::{Backstepping, BacksteppingGains, Delta1Derivative};
 use super::{integrate_unless_saturated, saturation, ActuatorLimits, Command, ThrustMap};
 use crate::axes::Axes;
 use crate::lti::LtiError;
-use crate::model::Model;
+use crate::model::{Model, Point};
 use crate::observer::Estimate;
 use crate::plan::PlanSample;
 use crate::reference::RefSample;
@@ -151,7 +151,8 @@ impl SmdoSmc {
     pub fn reset(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) {
         let e = r.pos - est.angle;
         let ed = r.vel - est.rate;
-        let departure = self.reaction_departure(est, plan);
+        let pt = self.model.point(est.angle.v, est.rotor);
+        let departure = self.reaction_departure(&pt, plan);
         self.reaction_slow = if departure.is_finite() {
             departure
         } else {
@@ -184,7 +185,10 @@ impl SmdoSmc {
         let lam = self.cfg.lambda;
         let feedback = lam * ed * 2.0 + lam * lam * e + self.cfg.k2 * sigma + est.disturbance;
         let raw = match plan {
-            Some(p) => p.thrust + (feedback + p.disturbance) / self.back.guarded_g1(p.angle.v),
+            Some(p) => {
+                p.thrust
+                    + (feedback + p.disturbance) / self.back.guarded_g1_of(p.cos_pitch, p.inertia.h)
+            }
             None => {
                 let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
                 (r.acc - f1 + feedback) / self.back.guarded_g1(est.angle.v)
@@ -199,12 +203,9 @@ impl SmdoSmc {
 
     /// The rotors' reaction rates at the estimate less the plan's (zero without a plan).
     #[inline]
-    fn reaction_departure(&self, est: &Estimate, plan: Option<&PlanSample>) -> Axes<f64> {
+    fn reaction_departure(&self, at_est: &Point, plan: Option<&PlanSample>) -> Axes<f64> {
         match plan {
-            Some(p) => {
-                let m = &self.model;
-                m.reaction_rate(est.angle.v, est.rotor) - m.reaction_rate(p.angle.v, p.rotor)
-            }
+            Some(p) => self.model.reaction_rate_at(at_est) - p.reaction_rate,
             None => Axes::splat(0.0),
         }
     }
@@ -214,7 +215,7 @@ impl SmdoSmc {
     #[inline]
     fn reaction_kick(
         &mut self,
-        est: &Estimate,
+        at_est: &Point,
         plan: Option<&PlanSample>,
         e: Axes<f64>,
     ) -> Axes<f64> {
@@ -223,7 +224,7 @@ impl SmdoSmc {
         if tau.is_nan() || tau <= 0.0 || plan.is_none() {
             return Axes::splat(0.0);
         }
-        let departure = self.reaction_departure(est, plan);
+        let departure = self.reaction_departure(at_est, plan);
         // An estimate gone bad must not poison the filter's state until the next reset.
         if !departure.is_finite() {
             return Axes::splat(0.0);
@@ -240,12 +241,18 @@ impl SmdoSmc {
         let lam = self.cfg.lambda;
         let e = r.pos - est.angle;
         // The rate error less the reactions' fast kicks (their share of `est.rate`).
-        let ed = r.vel - est.rate + self.reaction_kick(est, plan, e);
+        // The model's terms at the estimate once, for the reactions and the backstepping.
+        let at_est = self.model.point(est.angle.v, est.rotor);
+        let ed = r.vel - est.rate + self.reaction_kick(&at_est, plan, e);
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
         let delta1 = self.virtual_control(est, r, e, ed, sigma, plan);
-        let duty = self
-            .back
-            .step(est, delta1, sigma, plan.map(|p| (p.thrust, p.thrust_rate)));
+        let duty = self.back.step_at(
+            est,
+            &at_est,
+            delta1,
+            sigma,
+            plan.map(|p| (p.thrust, p.thrust_rate)),
+        );
         // The integral term for the next tick, frozen where the command is saturated.
         self.int_e = integrate_unless_saturated(
             self.int_e,

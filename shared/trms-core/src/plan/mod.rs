@@ -136,6 +136,32 @@ pub struct PlanSample {
     /// The disturbance acceleration the plan's model includes (zero unless it uses the
     /// estimate), rad/s^2.
     pub disturbance: Axes<f64>,
+    /// The model's terms at the plan's pitch and rotors that the law needs as well, computed
+    /// with the rest of the plan (each is a sine and cosine): `cos(pitch)`, the inertias
+    /// `(J_h, J_v)` in kg m^2, and the rotors' share of the rates
+    /// ([`Model::reaction_rate`]), rad/s. [`PlanSample::with_model_terms`] fills them in for
+    /// a plan made by hand.
+    pub cos_pitch: f64,
+    pub inertia: Axes<f64>,
+    pub reaction_rate: Axes<f64>,
+}
+
+impl PlanSample {
+    /// The sample with its model terms (`cos_pitch`, `inertia`, `reaction_rate`) computed by
+    /// `model` from its angle and rotors, as the planner computes them.
+    pub fn with_model_terms(self, model: &Model) -> Self {
+        let pt = model.point(self.angle.v, self.rotor);
+        self.with_point(model, &pt)
+    }
+
+    fn with_point(self, model: &Model, pt: &Point) -> Self {
+        Self {
+            cos_pitch: pt.cos_pitch(),
+            inertia: Axes::new(pt.j_h(), model.j_v),
+            reaction_rate: model.reaction_rate_at(pt),
+            ..self
+        }
+    }
 }
 
 /// The planner of one loop.
@@ -308,24 +334,24 @@ impl Planner {
         segment: impl Fn(u64) -> (u64, Segment),
         disturbance: Axes<f64>,
     ) -> PlanSample {
+        // The model's terms at the plan's state once, for the disturbance, the output and the
+        // next step (block and segment boundaries leave the state as it is).
+        let mut pt = self.model.point_of(&self.x);
         if self.use_disturbance && disturbance.is_finite() {
             // Estimated at the plan's pitch; in pitch taken as a balance error, which gravity
             // scales by the cosine (a constant torque held over the horizon had the plan
             // predict a tail-heavy beam's swing to 1-2 rad wrong: `trms robust`,
             // docs/control.md). The floor keeps a beam near vertical from inflating it.
-            let pitch = self.x[1];
-            let torque = disturbance * Axes::new(self.model.j_h(pitch), self.model.j_v);
-            self.load = Axes::new(torque.h, torque.v / pitch.cos().max(COS_FLOOR));
+            let torque = disturbance * Axes::new(pt.j_h(), self.model.j_v);
+            self.load = Axes::new(torque.h, torque.v / pt.cos_pitch().max(COS_FLOOR));
         }
         while self.next_k < k {
             // Catching up: the ticks without output.
             self.boundaries(segment(self.next_k));
-            let pt = self.model.point_of(&self.x);
             self.tick_after_sample(&pt);
+            pt = self.model.point_of(&self.x);
         }
         self.boundaries(segment(k));
-        // The model's terms at the plan's state once, for the output and the next step.
-        let pt = self.model.point_of(&self.x);
         let out = self.output(k, &pt);
         self.last_angle = out.angle;
         if self.next_k == k {
@@ -437,7 +463,9 @@ impl Planner {
             thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
             reaction: terms.reaction,
             disturbance: load / terms.inertia,
+            ..Default::default()
         }
+        .with_point(m, pt)
     }
 }
 
