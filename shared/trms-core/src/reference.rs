@@ -230,14 +230,24 @@ impl ReferenceGenerator {
             },
         };
         if self.next_k == k {
-            self.advance(k);
+            self.advance_on(k, raw);
         }
         out
     }
 
     fn advance(&mut self, k: u64) {
+        if self.prefilter.is_some() {
+            self.advance_on(k, self.shape.raw(k as f64 * self.dt));
+        } else {
+            self.next_k = k + 1;
+        }
+    }
+
+    /// [`ReferenceGenerator::advance`] with the raw reference at tick `k` known (the square
+    /// wave's segment, looked up once a tick instead of twice).
+    #[inline]
+    fn advance_on(&mut self, k: u64, raw: Axes<f64>) {
         if let Some(f) = &self.prefilter {
-            let raw = self.shape.raw(k as f64 * self.dt);
             f.h.step(&mut self.state.h, raw.h);
             f.v.step(&mut self.state.v, raw.v);
         }
