@@ -6,7 +6,7 @@
 //! monotone (configurable), and bound the slope `J1` they divide by from below.
 
 use crate::axes::Axes;
-use crate::model::Model;
+use crate::model::{Model, Point};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -97,6 +97,20 @@ impl ThrustMap {
             .map(|j| j.max(self.limits.j1_min))
     }
 
+    /// [`ThrustMap::guarded_slope`] given the model's point at `rotor`: the point's slope
+    /// where the rotors are inside the limits already (the clamp changes nothing, so neither
+    /// does using it), evaluated afresh where they are not.
+    #[inline]
+    pub(crate) fn guarded_slope_at(&self, rotor: Axes<f64>, pt: &Point) -> Axes<f64> {
+        let inside = self.limits.clamp(rotor);
+        let slope = if inside == rotor {
+            self.model.thrust_slope_at(pt)
+        } else {
+            self.model.thrust_slope(inside)
+        };
+        slope.map(|j| j.max(self.limits.j1_min))
+    }
+
     /// The main duty that holds the beam still at `pitch` (tail off: its thrust would turn
     /// the beam), clipped to the limits: where a plan or a gravity feed-forward settles.
     #[inline]
@@ -174,6 +188,24 @@ fn invert(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The slope from a shared point is the slope evaluated afresh, bit for bit, with the
+    /// rotors inside the duty limits, outside them (where the clamp matters) and beyond the
+    /// polynomials' range.
+    #[test]
+    fn the_guarded_slope_from_a_point_is_the_guarded_slope() {
+        let map = ThrustMap::new(Model::default(), ActuatorLimits::default());
+        for rotor in [
+            Axes::new(0.1, 0.8),
+            Axes::new(-0.9, 0.99),
+            Axes::new(0.0, -0.0),
+            Axes::new(1.4, -1.3),
+        ] {
+            let pt = map.model.point(0.3, rotor);
+            let (a, b) = (map.guarded_slope_at(rotor, &pt), map.guarded_slope(rotor));
+            assert_eq!((a.h.to_bits(), a.v.to_bits()), (b.h.to_bits(), b.v.to_bits()));
+        }
+    }
 
     #[test]
     fn default_ranges_are_monotone_and_inverse_roundtrips() {

@@ -175,7 +175,7 @@ impl Backstepping {
         };
         let m = &self.map.model;
         let rho1 = m.thrust_at(pt);
-        let j1 = self.map.guarded_slope(est.rotor);
+        let j1 = self.map.guarded_slope_at(est.rotor, pt);
         let g1 = self.guarded_g1_of(pt.cos_pitch(), pt.j_h());
         let z = delta1 - rho1;
         // g2 = 1/T and f2 = -x3/T, so g2^-1 (-f2 + w) = x3 + T w.
