@@ -203,7 +203,10 @@ mod tests {
         ] {
             let pt = map.model.point(0.3, rotor);
             let (a, b) = (map.guarded_slope_at(rotor, &pt), map.guarded_slope(rotor));
-            assert_eq!((a.h.to_bits(), a.v.to_bits()), (b.h.to_bits(), b.v.to_bits()));
+            assert_eq!(
+                (a.h.to_bits(), a.v.to_bits()),
+                (b.h.to_bits(), b.v.to_bits())
+            );
         }
     }
 

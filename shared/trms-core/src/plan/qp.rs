@@ -26,6 +26,10 @@ pub struct BoxQp<const N: usize> {
     free: [usize; N],
     chol: [[f64; N]; N],
     step: [f64; N],
+    /// How many variables `chol` is the factor of (the first `factored` of `free`), if it is
+    /// one of this solve's: `H` is fixed during a solve, so an iteration whose free set is the
+    /// last one's has its factor already.
+    factored: Option<usize>,
 }
 
 impl<const N: usize> Default for BoxQp<N> {
@@ -40,6 +44,7 @@ impl<const N: usize> Default for BoxQp<N> {
             free: [0; N],
             chol: [[0.0; N]; N],
             step: [0.0; N],
+            factored: None,
         }
     }
 }
@@ -52,6 +57,8 @@ impl<const N: usize> BoxQp<N> {
             self.z[i] = 0.0f64.clamp(self.lo[i], self.hi[i]);
         }
         self.done = false;
+        // The caller may have changed `H` since the last solve.
+        self.factored = None;
     }
 
     /// Objective at `z`.
@@ -86,18 +93,23 @@ impl<const N: usize> BoxQp<N> {
         let grad = self.h_times(&self.z, self.g);
         // The free set: variables not held at a bound by their gradient.
         let mut nf = 0;
+        let mut same = true;
         for i in 0..N {
             let at_lo = self.z[i] <= self.lo[i] + 1e-12 && grad[i] > 0.0;
             let at_hi = self.z[i] >= self.hi[i] - 1e-12 && grad[i] < 0.0;
             if !(at_lo || at_hi) {
+                same &= self.free[nf] == i;
                 self.free[nf] = i;
                 nf += 1;
             }
         }
-        if nf == 0 || !self.factor(nf) {
+        let factored = same && self.factored == Some(nf);
+        if nf == 0 || !(factored || self.factor(nf)) {
+            self.factored = None;
             self.done = true;
             return;
         }
+        self.factored = Some(nf);
         // Newton step on the free block: L L' d = -grad_F.
         for a in 0..nf {
             let mut s = -grad[self.free[a]];
@@ -202,6 +214,59 @@ mod tests {
             }
             assert_eq!(got[i].to_bits(), s.to_bits(), "row {i}");
         }
+    }
+
+    /// A problem whose box binds some variables and not others.
+    fn boxed(n_shift: f64) -> BoxQp<6> {
+        let mut q = BoxQp::<6>::default();
+        for i in 0..6 {
+            for j in i..6 {
+                let v =
+                    ((i * 5 + j * 2) as f64 + n_shift).sin() / 4.0 + if i == j { 2.0 } else { 0.0 };
+                q.h[i][j] = v;
+                q.h[j][i] = v;
+            }
+            q.g[i] = 3.0 * (i as f64 + n_shift).cos();
+            q.lo[i] = -0.4;
+            q.hi[i] = 0.3;
+        }
+        q
+    }
+
+    /// Reusing the last iteration's factor where the free set is the same is bit for bit
+    /// factoring afresh every iteration; a new solve after `H` changed factors it again.
+    #[test]
+    fn a_kept_factor_is_the_fresh_one() {
+        let (mut kept, mut fresh) = (boxed(0.0), boxed(0.0));
+        kept.start();
+        fresh.start();
+        let mut reused = 0;
+        for _ in 0..8 {
+            reused += usize::from(kept.factored.is_some());
+            kept.iterate();
+            fresh.factored = None;
+            fresh.iterate();
+            assert_eq!(kept.z.map(f64::to_bits), fresh.z.map(f64::to_bits));
+        }
+        assert!(reused > 0, "no iteration kept its factor");
+        // Another problem in the same storage, every variable free in both (a wide box): its
+        // first step is a new one's, not the last problem's factor's.
+        let wide = |q: &mut BoxQp<6>| {
+            q.lo = [-100.0; 6];
+            q.hi = [100.0; 6];
+        };
+        wide(&mut kept);
+        kept.start();
+        kept.iterate();
+        assert_eq!(kept.factored, Some(6));
+        let mut new = boxed(1.0);
+        wide(&mut new);
+        (kept.h, kept.g) = (new.h, new.g);
+        kept.start();
+        new.start();
+        kept.iterate();
+        new.iterate();
+        assert_eq!(kept.z.map(f64::to_bits), new.z.map(f64::to_bits));
     }
 
     #[test]
