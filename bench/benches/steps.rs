@@ -2,7 +2,8 @@
 //! throughput. The SMDO-SMC benches run the default configuration, so they include the
 //! planner's per-tick work (one unit of its optimisation and one step of its model), averaged
 //! over the ticks criterion runs; `loop_thread_cpu_per_tick_plan_worker` runs that
-//! optimisation on the planner's worker thread, as the controller service does;
+//! optimisation on the planner's worker thread, as the controller service does (`_paced`:
+//! with the worker given each block's time, as in the stack);
 //! `..._paper_law` is the paper's law without a plan. Run with `cargo bench -p trms-bench`;
 //! criterion reports medians with confidence intervals in `target/criterion/`.
 
@@ -92,17 +93,23 @@ fn observer_controller(c: &mut Criterion) {
         })
     });
     // The loop thread's CPU time per tick, with the planner's iterations inline and on its
-    // worker thread (as the controller service runs them). CPU time, not wall time: ticked
-    // back to back, a block lasts ~0.3 ms instead of 100 ms, the worker is often still at its
-    // iteration when the block ends, and the loop sleeps for it, which the stack's ticks
-    // 1 ms apart never need.
-    for worker in [false, true] {
+    // worker thread (as the controller service runs them). CPU time, not wall time. Ticked
+    // back to back, a block lasts ~0.1 ms instead of 100 ms and the worker is often still at
+    // its iteration when the block ends: the loop then waits for it, spinning first, and the
+    // spin is CPU time (`perf`: a quarter of the samples). `..._worker_paced` sleeps at each
+    // block's end long enough for the worker to finish, as the stack's ticks 1 ms apart give
+    // it a whole block: the loop's own cost per tick.
+    let block_ticks = (cfg.plan.block_s * cfg.loop_.rate_hz).round() as u64;
+    for (name, worker, paced) in [
+        ("inline", false, false),
+        ("worker", true, false),
+        ("worker_paced", true, true),
+    ] {
         let (mut o, mut c2) = build_loop(&cfg, &sc, LawKind::SmdoSmc).unwrap();
         if worker {
             c2.solve_plan_on_worker().unwrap();
         }
         o.step(&m, None);
-        let name = if worker { "worker" } else { "inline" };
         c.bench_function(&format!("loop_thread_cpu_per_tick_plan_{name}"), |b| {
             b.iter_custom(|iters| {
                 let t0 = thread_cpu();
@@ -112,6 +119,9 @@ fn observer_controller(c: &mut Criterion) {
                     let e = o.step(black_box(&m), Some(Axes::new(0.1, 0.6)));
                     black_box(c2.step(k, &e));
                     c2.after_output();
+                    if paced && k % block_ticks == block_ticks - 1 {
+                        std::thread::sleep(Duration::from_micros(500));
+                    }
                 }
                 thread_cpu() - t0
             })
