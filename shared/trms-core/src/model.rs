@@ -260,13 +260,19 @@ impl Model {
     /// `J1 = d rho1 / d x3` in N per unit duty (paper eq. 37), by the chain rule.
     #[inline]
     pub fn thrust_slope(&self, rotor: Axes<f64>) -> Axes<f64> {
-        self.thrust_slope_at(&self.point(0.0, rotor))
+        let u = rotor.map(|x| x.clamp(-1.0, 1.0));
+        self.thrust_slope_of(u, self.rotor_speed(u))
     }
 
     /// [`Model::thrust_slope`] at a point.
     #[inline]
     pub(crate) fn thrust_slope_at(&self, pt: &Point) -> Axes<f64> {
-        let (u, w) = (pt.u, pt.w);
+        self.thrust_slope_of(pt.u, pt.w)
+    }
+
+    /// [`Model::thrust_slope`] from the clamped rotor states `u` and their speeds `w`.
+    #[inline]
+    fn thrust_slope_of(&self, u: Axes<f64>, w: Axes<f64>) -> Axes<f64> {
         Axes::new(
             self.p.kbal * self.p.p_h2.eval_derivative(w.h) * self.p.p_h1.eval_derivative(u.h),
             self.p.kbal * self.p.p_v2.eval_derivative(w.v) * self.p.p_v1.eval_derivative(u.v),
@@ -528,7 +534,7 @@ impl Model {
     ) -> AccelerationTerms {
         AccelerationTerms {
             f1: self.f1_at(x.angle, x.rate, pt),
-            g1: self.g1_at(pt),
+            g1: self.g1_of(pt.cv, pt.j_h),
             thrust: self.thrust_of(pt.w),
             inertia: Axes::new(pt.j_h, self.j_v),
             reaction: self.rotor_reaction_at(pt, duty),
@@ -538,12 +544,14 @@ impl Model {
     /// Diagonal of `g1(x1)` (paper eq. 10), in 1/(kg m): angular acceleration per newton.
     #[inline]
     pub fn g1(&self, pitch: f64) -> Axes<f64> {
-        self.g1_at(&self.point(pitch, Axes::splat(0.0)))
+        let (s, c) = pitch.sin_cos();
+        self.g1_of(c, self.j_h_of(s, c))
     }
 
+    /// [`Model::g1`] from `cos(pitch)` and `J_h(pitch)`.
     #[inline]
-    fn g1_at(&self, pt: &Point) -> Axes<f64> {
-        Axes::new(self.p.l_t * pt.cv / pt.j_h, self.p.l_m / self.j_v)
+    fn g1_of(&self, cos_pitch: f64, j_h: f64) -> Axes<f64> {
+        Axes::new(self.p.l_t * cos_pitch / j_h, self.p.l_m / self.j_v)
     }
 
     /// Rotor time constants `(T_tr, T_mr)`; `g2 = diag(1/T)` and `f2 = -x3/T`.
