@@ -6,6 +6,7 @@
 //! loop (4096-count encoders, rates from Levant differentiators, 1 kHz, one-sample delay); see
 //! the README's "Tuning" section for how.
 
+use crate::adapt::AdaptConfig;
 use crate::axes::Axes;
 use crate::control::{ActuatorLimits, PidConfig, SmcConfig, SmdoSmcConfig};
 use crate::model::Model;
@@ -91,6 +92,8 @@ pub struct Config {
     pub reference: ReferenceConfig,
     /// The feed-forward plan through the rotor lag (SMDO-SMC).
     pub plan: PlanConfig,
+    /// The rotors' thrust gain estimated on line (with the plan).
+    pub adapt: AdaptConfig,
     pub smdo_smc: SmdoSmcConfig,
     pub pid: PidConfig,
     pub smc: SmcConfig,
@@ -164,6 +167,10 @@ impl Config {
             plan: PlanConfig {
                 enabled: false,
                 ..self.plan
+            },
+            adapt: AdaptConfig {
+                enabled: false,
+                ..self.adapt
             },
             ..*self
         }
@@ -264,6 +271,9 @@ impl Config {
             self.reference.prefilter_omega_rad_s,
         )?;
         self.validate_plan()?;
+        self.adapt
+            .validate()
+            .map_err(|e| invalid("adapt", e.to_string()))?;
         let s = &self.smdo_smc;
         positive_axes("smdo_smc.delta1_filter_rad_s", s.delta1_filter_rad_s)?;
         positive_axes("smdo_smc.lambda", s.lambda)?;

@@ -17,6 +17,7 @@
 //! - [`observer`]: rate estimation, actuator-state propagation and the SMDO.
 //! - [`reference`]: reference signals, their segments and the smooth prefilter.
 //! - [`plan`]: the model-predictive plan through the rotor lag (reference and feed-forward).
+//! - [`adapt`]: the rotors' thrust gain, estimated on line for the plan and the law.
 //! - [`control`]: the SMDO-SMC law and the PID and classical SMC baselines.
 //! - [`scenario`]: the paper's scenarios.
 //! - [`indices`]: tracking and control indices.
@@ -24,6 +25,7 @@
 //! - [`sim`]: the closed loop in-process, with the one-sample computation delay.
 //! - [`gate`]: the plant's safety gate (which duty reaches the rotors).
 
+pub mod adapt;
 pub mod axes;
 pub mod config;
 pub mod control;

@@ -550,7 +550,7 @@ impl Model {
 
     /// [`Model::g1`] from `cos(pitch)` and `J_h(pitch)`.
     #[inline]
-    fn g1_of(&self, cos_pitch: f64, j_h: f64) -> Axes<f64> {
+    pub(crate) fn g1_of(&self, cos_pitch: f64, j_h: f64) -> Axes<f64> {
         Axes::new(self.p.l_t * cos_pitch / j_h, self.p.l_m / self.j_v)
     }
 

@@ -10,6 +10,7 @@
 //! so command k is applied at tick k+1 (the one-sample computation delay). Every tick is
 //! handed to a caller's closure (to log, write CSV, or ignore); this module does no I/O.
 
+use crate::adapt::ThrustGain;
 use crate::axes::Axes;
 use crate::config::{Config, ConfigError};
 use crate::control::{Command, ControlLaw, Controller, LawKind, Pid, Smc, SmdoSmc};
@@ -93,7 +94,13 @@ pub fn build_loop(
     };
     let controller = Controller::new(reference, control_law);
     let controller = if law == LawKind::SmdoSmc && cfg.plan.enabled {
-        controller.with_planner(Planner::new(model, cfg.actuator, &cfg.plan, dt))
+        let planned = controller.with_planner(Planner::new(model, cfg.actuator, &cfg.plan, dt));
+        if cfg.adapt.enabled {
+            let gain = ThrustGain::new(cfg.adapt, cfg.observer.smdo_gamma_s, dt)?;
+            planned.with_thrust_gain(gain, model)
+        } else {
+            planned
+        }
     } else {
         controller
     };

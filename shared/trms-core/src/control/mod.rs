@@ -16,8 +16,9 @@ pub mod pid;
 pub mod smc;
 pub mod smdo_smc;
 
+use crate::adapt::{GainInputs, ThrustGain};
 use crate::axes::Axes;
-use crate::model::RateState;
+use crate::model::{Model, RateState};
 use crate::observer::Estimate;
 use crate::plan::{PlanSample, Planner};
 use crate::reference::{RefSample, ReferenceGenerator};
@@ -108,6 +109,8 @@ pub struct Controller {
     planner: Option<Planner>,
     /// The plan of the last tick (with a planner).
     last_plan: Option<PlanSample>,
+    /// The thrust gain's estimate and the model it is measured against (with a planner).
+    thrust_gain: Option<(ThrustGain, Model, Axes<f64>)>,
     started: bool,
 }
 
@@ -118,6 +121,7 @@ impl Controller {
             law,
             planner: None,
             last_plan: None,
+            thrust_gain: None,
             started: false,
         }
     }
@@ -126,6 +130,51 @@ impl Controller {
     pub fn with_planner(mut self, planner: Planner) -> Self {
         self.planner = Some(planner);
         self
+    }
+
+    /// The same controller with the rotors' thrust gain estimated against `model` (the
+    /// observer's and the law's) and given to the plan and the law ([`crate::adapt`]). Only
+    /// a controller with a planner uses it.
+    pub fn with_thrust_gain(mut self, gain: ThrustGain, model: Model) -> Self {
+        self.thrust_gain = Some((gain, model, Axes::splat(0.0)));
+        self
+    }
+
+    /// The thrust gain's tick: the estimate as the plan and the law take it (the SMDO's
+    /// disturbance less the share the gain explains) and the gain.
+    #[inline]
+    fn thrust_gain_step(&mut self, est: &Estimate) -> (Estimate, Axes<f64>) {
+        let Some((gain, model, duty)) = &mut self.thrust_gain else {
+            return (*est, Axes::splat(1.0));
+        };
+        if !self.started {
+            // As a fresh process: it has sent no command yet.
+            *duty = Axes::splat(0.0);
+        }
+        let pt = model.point(est.angle.v, est.rotor);
+        let x = RateState {
+            angle: est.angle,
+            rate: est.rate,
+            rotor: est.rotor,
+        };
+        // The duty over the coming interval is the last command (the one-tick delay).
+        let terms = model.acceleration_terms_at(&x, *duty, &pt);
+        let inputs = GainInputs {
+            rate: est.rate,
+            model_accel: terms.total(Axes::splat(1.0), Axes::splat(0.0)),
+            thrust_accel: terms.g1 * terms.thrust,
+            shape: Axes::new(1.0, pt.cos_pitch()),
+        };
+        if !self.started {
+            gain.reset(&inputs);
+        }
+        gain.step(&inputs);
+        // The SMDO's estimate is of -d: what the gain explains is taken out with its sign.
+        let residual = Estimate {
+            disturbance: est.disturbance + gain.explained(),
+            ..*est
+        };
+        (residual, gain.gain())
     }
 
     /// Runs the planner's optimisation on a worker thread (see [`Planner::solve_on_worker`]):
@@ -181,6 +230,7 @@ impl Controller {
         }
         let mut r = self.reference.sample(k);
         let mut law_reset = !self.started;
+        let (est, thrust_scale) = &self.thrust_gain_step(est);
         let plan = match &mut self.planner {
             Some(p) => {
                 let x = RateState {
@@ -192,7 +242,12 @@ impl Controller {
                 law_reset |= self.started && p.resync_if_left(k, &x);
                 let reference = &self.reference;
                 // The SMDO's estimate is of -d.
-                let s = p.sample(k, |kk| reference.segment(kk), -est.disturbance);
+                let s = p.sample(
+                    k,
+                    |kk| reference.segment(kk),
+                    -est.disturbance,
+                    *thrust_scale,
+                );
                 r.pos = s.angle;
                 r.vel = s.rate;
                 r.acc = s.accel;
@@ -205,7 +260,11 @@ impl Controller {
             self.law.reset(est, &r, plan.as_ref());
             self.started = true;
         }
-        (r, self.law.step(est, &r, plan.as_ref()))
+        let cmd = self.law.step(est, &r, plan.as_ref());
+        if let Some((_, _, duty)) = &mut self.thrust_gain {
+            *duty = cmd.duty;
+        }
+        (r, cmd)
     }
 }
 

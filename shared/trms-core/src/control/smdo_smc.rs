@@ -186,8 +186,15 @@ impl SmdoSmc {
         let feedback = lam * ed * 2.0 + lam * lam * e + self.cfg.k2 * sigma + est.disturbance;
         let raw = match plan {
             Some(p) => {
-                p.thrust
-                    + (feedback + p.disturbance) / self.back.guarded_g1_of(p.cos_pitch, p.inertia.h)
+                let g1 = self.back.guarded_g1_of(p.cos_pitch, p.inertia.h);
+                if p.thrust_excess == Axes::splat(0.0) {
+                    p.thrust + (feedback + p.disturbance) / g1
+                } else {
+                    // The rig answers a thrust with the plan's estimated gain ([`crate::adapt`];
+                    // the disturbance estimate is then what the gain leaves unexplained).
+                    let gain = Axes::splat(1.0) + p.thrust_excess;
+                    p.thrust + (feedback + p.disturbance) / (g1 * gain)
+                }
             }
             None => {
                 let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;

@@ -28,7 +28,7 @@ use crate::model::{Model, Point, RateState};
 use crate::reference::Segment;
 use runner::{SolveRunner, Worker};
 use serde::{Deserialize, Serialize};
-use solve::{duty_at, shift, Weights, KNOTS, NK, SETUP_UNITS};
+use solve::{duty_at, shift, Load, Weights, KNOTS, NK, SETUP_UNITS};
 
 /// Least cos(pitch) the pitch disturbance is divided by when taken as a balance error (the
 /// actuator's own floor under cos(pitch), `actuator.cos_pitch_min`, is the same).
@@ -144,6 +144,9 @@ pub struct PlanSample {
     pub cos_pitch: f64,
     pub inertia: Axes<f64>,
     pub reaction_rate: Axes<f64>,
+    /// The rotors' thrust gain the plan's model assumed, less 1 (zero: the model's own;
+    /// [`crate::adapt`]): the law's feedback divides by the same gain.
+    pub thrust_excess: Axes<f64>,
 }
 
 impl PlanSample {
@@ -185,7 +188,7 @@ pub struct Planner {
     segment: Segment,
     /// The disturbance the plan's model includes (see `use_disturbance_estimate`), as
     /// [`solve::plan_inputs`] takes it: the yaw torque, N m, and the pitch torque at level.
-    load: Axes<f64>,
+    load: Load,
     use_disturbance: bool,
     resync_threshold_rad: f64,
     resync_holdoff_ticks: u64,
@@ -239,7 +242,7 @@ impl Planner {
             segment: Segment::Hold {
                 level_rad: Axes::splat(0.0),
             },
-            load: Axes::splat(0.0),
+            load: Load::NONE,
             use_disturbance: cfg.use_disturbance_estimate,
             resync_threshold_rad: cfg.resync_threshold_rad,
             resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
@@ -286,7 +289,7 @@ impl Planner {
     pub fn reset(&mut self, k: u64, state: &RateState, duty: Axes<f64>, segment: (u64, Segment)) {
         // Everything a fresh planner would have: a restarted controller (after a gap) must
         // plan exactly as a new process does, or a replay of the run could not follow it.
-        self.load = Axes::splat(0.0);
+        self.load = Load::NONE;
         self.solve.clear(self.block_s());
         self.x = self.model.momentum_state(state).to_array();
         self.next_k = k;
@@ -325,15 +328,20 @@ impl Planner {
 
     /// The plan at tick `k` within `segment` (the reference's segment in force at `k`), with
     /// `disturbance` the acceleration the model misses, as estimated now (rad/s^2; used when
-    /// configured). Ticks come in order; missed ticks are stepped through, so the plan never
-    /// depends on timing.
+    /// configured), and `thrust_scale` the rotors' thrust over the model's as estimated now
+    /// ([`crate::adapt`]; 1 without the estimate). Ticks come in order; missed ticks are
+    /// stepped through, so the plan never depends on timing.
     #[inline]
     pub fn sample(
         &mut self,
         k: u64,
         segment: impl Fn(u64) -> (u64, Segment),
         disturbance: Axes<f64>,
+        thrust_scale: Axes<f64>,
     ) -> PlanSample {
+        if thrust_scale.is_finite() {
+            self.load.thrust_scale = thrust_scale;
+        }
         // The model's terms at the plan's state once, for the disturbance, the output and the
         // next step (block and segment boundaries leave the state as it is).
         let mut pt = self.model.point_of(&self.x);
@@ -343,7 +351,7 @@ impl Planner {
             // predict a tail-heavy beam's swing to 1-2 rad wrong: `trms robust`,
             // docs/control.md). The floor keeps a beam near vertical from inflating it.
             let torque = disturbance * Axes::new(pt.j_h(), self.model.j_v);
-            self.load = Axes::new(torque.h, torque.v / pt.cos_pitch().max(COS_FLOOR));
+            self.load.torque = Axes::new(torque.h, torque.v / pt.cos_pitch().max(COS_FLOOR));
         }
         while self.next_k < k {
             // Catching up: the ticks without output.
@@ -433,9 +441,15 @@ impl Planner {
             .begin(|s| s.begin(x, ramp, z, segment, (load, new_plan, recovery)));
     }
 
-    /// The duties that hold the beam still at `angle` ([`ThrustMap::hover_duty`]).
+    /// The duties that hold the plan's model still at `angle`, tail off: the main rotor's
+    /// thrust that balances gravity and the plan's load, at the plan's thrust gain. Where a
+    /// new plan's first block ramps to and its knots start: a rig that rests level near zero
+    /// thrust (a tail-heavy truth) had every new plan ramp toward the model's 0.8 first
+    /// (`trms robust`, docs/control.md).
     fn hover_duty(&self, angle: Axes<f64>) -> Axes<f64> {
-        Axes::new(0.0, self.map.hover_duty(angle.v))
+        let load = self.load.torque.v * angle.v.cos() / self.model.p.l_m;
+        let thrust = (self.model.hover_thrust(angle.v) - load) / self.load.thrust_scale.v;
+        Axes::new(0.0, self.map.inverse(Axes::new(0.0, thrust)).v)
     }
 
     fn limits_clamp(&self, u: Axes<f64>) -> Axes<f64> {
@@ -463,6 +477,7 @@ impl Planner {
             thrust_rate: slope * (duty - st.rotor) / m.rotor_time_constant(),
             reaction: terms.reaction,
             disturbance: load / terms.inertia,
+            thrust_excess: inp.thrust_scale - Axes::splat(1.0),
             ..Default::default()
         }
         .with_point(m, pt)
@@ -475,6 +490,9 @@ const _: () = assert!(KNOTS[NK - 1] == solve::BLOCKS);
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The model's own thrust gain.
+    const ONE: Axes<f64> = Axes::new(1.0, 1.0);
     use crate::reference::Shape;
 
     fn planner() -> Planner {
@@ -486,6 +504,38 @@ mod tests {
         )
     }
 
+    /// The hover duty holds the plan's own model still: under its load and thrust gain, the
+    /// beam at rest there does not accelerate (and without either it is the map's).
+    #[test]
+    fn the_hover_duty_balances_the_plans_load_and_gain() {
+        let mut p = planner();
+        let pitch = 0.15;
+        assert_eq!(
+            p.hover_duty(Axes::new(0.0, pitch)).v,
+            p.map.hover_duty(pitch)
+        );
+        for (torque, scale) in [(-0.01, 1.0), (0.03, 1.0), (0.0, 0.9), (-0.02, 1.25)] {
+            p.load = Load {
+                torque: Axes::new(0.0, torque),
+                thrust_scale: Axes::new(1.0, scale),
+            };
+            let u = p.hover_duty(Axes::new(0.0, pitch));
+            let rest = RateState {
+                angle: Axes::new(0.0, pitch),
+                rate: Axes::splat(0.0),
+                rotor: u,
+            };
+            let x = p.model.momentum_state(&rest).to_array();
+            let d = p.model.derivative(&x, &solve::plan_inputs(u, p.load));
+            assert!(
+                d[3].abs() < 1e-9,
+                "load {torque}, gain {scale}: dH_v/dt {}",
+                d[3]
+            );
+            assert!(u.v > -1.0 && u.v < 1.0, "{u:?}");
+        }
+    }
+
     /// Runs a plan over a shape from `x0`; returns the samples.
     fn run(shape: Shape, x0: RateState, seconds: f64) -> Vec<PlanSample> {
         let mut p = planner();
@@ -493,7 +543,7 @@ mod tests {
         let seg = |k: u64| shape.segment(k as f64 * dt);
         p.reset(0, &x0, Axes::splat(0.0), seg(0));
         (0..=(seconds / dt) as u64)
-            .map(|k| p.sample(k, seg, Axes::splat(0.0)))
+            .map(|k| p.sample(k, seg, Axes::splat(0.0), ONE))
             .collect()
     }
 
@@ -585,8 +635,8 @@ mod tests {
             // Both miss the same ticks: a gap is stepped through.
             if !(5000..5300).contains(&k) {
                 assert_eq!(
-                    inline.sample(k, seg, d),
-                    worker.sample(k, seg, d),
+                    inline.sample(k, seg, d, ONE),
+                    worker.sample(k, seg, d, ONE),
                     "tick {k}"
                 );
                 if k < 7000 {
@@ -599,8 +649,8 @@ mod tests {
         worker.reset(9000, &x0, Axes::new(0.1, 0.5), seg(9000));
         for k in 9000..11000 {
             assert_eq!(
-                inline.sample(k, seg, d),
-                worker.sample(k, seg, d),
+                inline.sample(k, seg, d, ONE),
+                worker.sample(k, seg, d, ONE),
                 "tick {k}"
             );
             worker.after_output();
@@ -644,9 +694,9 @@ mod tests {
         let d = Axes::splat(0.0);
         for k in 0..20_000 {
             let (a, b, c) = (
-                one.sample(k, seg, d),
-                inline.sample(k, seg, d),
-                worker.sample(k, seg, d),
+                one.sample(k, seg, d, ONE),
+                inline.sample(k, seg, d, ONE),
+                worker.sample(k, seg, d, ONE),
             );
             worker.after_output();
             assert_eq!(b, c, "tick {k}");
@@ -698,9 +748,9 @@ mod tests {
         let mut first_difference = None;
         for k in 0..3000 {
             let (a, b, c) = (
-                one.sample(k, seg, d),
-                never.sample(k, seg, d),
-                new.sample(k, seg, d),
+                one.sample(k, seg, d, ONE),
+                never.sample(k, seg, d, ONE),
+                new.sample(k, seg, d, ONE),
             );
             assert_eq!(a, b, "tick {k}");
             if a != c && first_difference.is_none() {
@@ -729,7 +779,11 @@ mod tests {
         let d = Axes::splat(0.0);
         let (mut light, mut heavy) = (planner(4.0), planner(128.0));
         for k in 0..1500 {
-            assert_eq!(light.sample(k, seg, d), heavy.sample(k, seg, d), "tick {k}");
+            assert_eq!(
+                light.sample(k, seg, d, ONE),
+                heavy.sample(k, seg, d, ONE),
+                "tick {k}"
+            );
         }
         // A push: the rig is 0.2 rad off the plan in yaw, away from the reference.
         let pushed = |p: &Planner| RateState {
@@ -741,16 +795,16 @@ mod tests {
         // The worker plans the recovery as the loop thread does.
         let mut worker = planner(4.0);
         for k in 0..1500 {
-            worker.sample(k, seg, d);
+            worker.sample(k, seg, d, ONE);
         }
         worker.solve_on_worker().unwrap();
         assert!(worker.resync_if_left(1500, &pushed(&worker)));
         let mut differ = false;
         let mut ended = None;
         for k in 1500..8000 {
-            let a = light.sample(k, seg, d);
-            differ |= a != heavy.sample(k, seg, d);
-            assert_eq!(a, worker.sample(k, seg, d), "tick {k}");
+            let a = light.sample(k, seg, d, ONE);
+            differ |= a != heavy.sample(k, seg, d, ONE);
+            assert_eq!(a, worker.sample(k, seg, d, ONE), "tick {k}");
             worker.after_output();
             if !light.recovering && ended.is_none() {
                 ended = Some((k, light.x[0]));
@@ -770,10 +824,10 @@ mod tests {
         let (seg, mut a, mut b, _) = twin_planners_on_a_square(0.1, Axes::new(0.3, 0.1), -0.2);
         let d = Axes::splat(0.0);
         for k in 0..6000 {
-            a.sample(k, seg, d);
+            a.sample(k, seg, d, ONE);
         }
-        b.sample(0, seg, d);
-        b.sample(4999, seg, d);
-        assert_eq!(a.sample(6000, seg, d), b.sample(6000, seg, d));
+        b.sample(0, seg, d, ONE);
+        b.sample(4999, seg, d, ONE);
+        assert_eq!(a.sample(6000, seg, d, ONE), b.sample(6000, seg, d, ONE));
     }
 }

@@ -278,7 +278,7 @@ mod tests {
                 (Axes::new(0.1, 0.6), Axes::new(0.1, 0.6)),
                 [Axes::new(0.1, 0.6); NK],
                 (0.0, seg),
-                (Axes::splat(0.0), false, false),
+                (crate::plan::solve::Load::NONE, false, false),
             )
         });
         let finished = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.finish()));

@@ -173,7 +173,7 @@ pub fn step_tick(
     model: &Model,
     x: &[f64; 6],
     ramp: (Axes<f64>, Axes<f64>),
-    load: Axes<f64>,
+    load: Load,
     dt: f64,
 ) -> [f64; 6] {
     step_tick_at(model, x, &model.point_of(x), ramp, load, dt)
@@ -186,7 +186,7 @@ pub(crate) fn step_tick_at(
     x: &[f64; 6],
     pt: &Point,
     (u0, u1): (Axes<f64>, Axes<f64>),
-    load: Axes<f64>,
+    load: Load,
     dt: f64,
 ) -> [f64; 6] {
     let inp = |duty| plan_inputs(duty, load);
@@ -195,16 +195,39 @@ pub(crate) fn step_tick_at(
     add(x, &k2, dt)
 }
 
-/// The plant's inputs as the plan's model sees them: a healthy rotor at `duty`, and the
-/// estimated disturbance as `load` (see [`Solve::begin`]): a constant yaw torque, N m, and a
-/// balance-shaped pitch torque, N m at level ([`PlantInputs::pitch_load_per_cos`]).
+/// What the plan's model adds to the nominal rig: the estimated disturbance and, where it is
+/// estimated, the rotors' thrust gain ([`crate::adapt`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Load {
+    /// A constant yaw torque, N m, and a balance-shaped pitch torque, N m at level
+    /// ([`PlantInputs::pitch_load_per_cos`]).
+    pub torque: Axes<f64>,
+    /// The rotors' thrust over the model's (1: the model's own).
+    pub thrust_scale: Axes<f64>,
+}
+
+impl Load {
+    /// Nothing beyond the model.
+    pub const NONE: Load = Load::torque(Axes::new(0.0, 0.0));
+
+    /// A disturbance torque alone, the thrust gain the model's.
+    pub const fn torque(torque: Axes<f64>) -> Self {
+        Self {
+            torque,
+            thrust_scale: Axes::new(1.0, 1.0),
+        }
+    }
+}
+
+/// The plant's inputs as the plan's model sees them: the rotors at `duty` with `load`'s
+/// thrust gain, and its disturbance torques (see [`Solve::begin`]).
 #[inline]
-pub fn plan_inputs(duty: Axes<f64>, load: Axes<f64>) -> PlantInputs {
+pub fn plan_inputs(duty: Axes<f64>, load: Load) -> PlantInputs {
     PlantInputs {
         duty,
-        thrust_scale: Axes::splat(1.0),
-        load_torque: Axes::new(load.h, 0.0),
-        pitch_load_per_cos: load.v,
+        thrust_scale: load.thrust_scale,
+        load_torque: Axes::new(load.torque.h, 0.0),
+        pitch_load_per_cos: load.torque.v,
     }
 }
 
@@ -213,7 +236,7 @@ pub fn simulate_block(
     model: &Model,
     x: &[f64; 6],
     (u0, u1): (Axes<f64>, Axes<f64>),
-    load: Axes<f64>,
+    load: Load,
     duration_s: f64,
     steps: usize,
 ) -> [f64; 6] {
@@ -223,7 +246,7 @@ pub fn simulate_block(
 
 /// The inputs at fraction `a` of a block's ramp `u0 -> u1`.
 #[inline]
-fn block_inputs(u0: Axes<f64>, u1: Axes<f64>, load: Axes<f64>, a: f64) -> PlantInputs {
+fn block_inputs(u0: Axes<f64>, u1: Axes<f64>, load: Load, a: f64) -> PlantInputs {
     plan_inputs(u0 + (u1 - u0) * a, load)
 }
 
@@ -234,7 +257,7 @@ fn simulate_block_from(
     x: &[f64; 6],
     first: [f64; 6],
     (u0, u1): (Axes<f64>, Axes<f64>),
-    load: Axes<f64>,
+    load: Load,
     duration_s: f64,
     steps: usize,
 ) -> [f64; 6] {
@@ -304,7 +327,7 @@ pub struct Solve {
     t0: f64,
     segment: Segment,
     /// The estimated disturbance held over the horizon ([`plan_inputs`]).
-    load: Axes<f64>,
+    load: Load,
     /// The knots being improved (the linearisation point).
     z: [Axes<f64>; NK],
     /// Horizon state at the current boundary and its sensitivity to the knots.
@@ -336,7 +359,7 @@ impl Solve {
             segment: Segment::Hold {
                 level_rad: Axes::splat(0.0),
             },
-            load: Axes::splat(0.0),
+            load: Load::NONE,
             z: [Axes::splat(0.0); NK],
             x: [0.0; 6],
             s: [[0.0; NV]; 6],
@@ -361,7 +384,7 @@ impl Solve {
         (u_cur, u0): (Axes<f64>, Axes<f64>),
         z: [Axes<f64>; NK],
         (t0, segment): (f64, Segment),
-        (load, new_plan, recovery): (Axes<f64>, bool, bool),
+        (load, new_plan, recovery): (Load, bool, bool),
     ) {
         self.x_now = x_now;
         self.u_cur = u_cur;
@@ -660,7 +683,7 @@ mod tests {
     #[test]
     fn the_midpoint_tick_follows_rk4() {
         let model = Model::default();
-        let (dt, load) = (1e-3, Axes::new(0.002, -0.01));
+        let (dt, load) = (1e-3, Load::torque(Axes::new(0.002, -0.01)));
         let x0 = [0.3, -0.4, 0.01, 0.0, 0.2, 0.9];
         let (mut a, mut b) = (x0, x0);
         for k in 0..1000 {
@@ -712,7 +735,7 @@ mod tests {
             (Axes::new(0.1, 0.6), Axes::new(0.1, 0.65)),
             z,
             (0.0, seg),
-            (Axes::splat(0.0), false, false),
+            (Load::NONE, false, false),
         );
         while sv.stage != Stage::Gradient {
             sv.unit(&model, &wts);
@@ -753,7 +776,7 @@ mod tests {
             level_rad: Axes::splat(0.0),
         };
         let mut sv = Solve::new(0.1);
-        sv.begin(x0, (u, u), z, (0.0, seg), (Axes::splat(0.0), false, false));
+        sv.begin(x0, (u, u), z, (0.0, seg), (Load::NONE, false, false));
         sv.unit(&model, &wts); // predict
         let x_start = sv.x;
         for b in 0..BLOCKS {
@@ -770,7 +793,7 @@ mod tests {
                     &model,
                     &x,
                     (duty_at(b, u, &zz), duty_at(b + 1, u, &zz)),
-                    Axes::splat(0.0),
+                    Load::NONE,
                     0.1,
                     SUBSTEPS,
                 );
