@@ -470,15 +470,16 @@ impl Model {
     /// gyroscopic term, hence the rotor state.
     #[inline]
     pub fn f1(&self, angle: Axes<f64>, rate: Axes<f64>, rotor: Axes<f64>) -> Axes<f64> {
-        self.f1_at(angle, rate, &self.point(angle.v, rotor))
+        self.f1_at(rate, &self.point(angle.v, rotor))
     }
 
     /// [`Model::f1`] at the point of `angle.v` and the rotors.
     #[inline]
-    fn f1_at(&self, angle: Axes<f64>, rate: Axes<f64>, pt: &Point) -> Axes<f64> {
+    fn f1_at(&self, rate: Axes<f64>, pt: &Point) -> Axes<f64> {
         let p = &self.p;
         let (w_v, sv, cv) = (pt.w.v, pt.sv, pt.cv);
-        let s2 = (2.0 * angle.v).sin();
+        // sin(2 pitch) from the point's sine and cosine: no third transcendental a tick.
+        let s2 = 2.0 * sv * cv;
         Axes::new(
             (-p.f_h * rate.h
                 - p.j_mr * w_v * rate.v * sv
@@ -533,7 +534,7 @@ impl Model {
         pt: &Point,
     ) -> AccelerationTerms {
         AccelerationTerms {
-            f1: self.f1_at(x.angle, x.rate, pt),
+            f1: self.f1_at(x.rate, pt),
             g1: self.g1_of(pt.cv, pt.j_h),
             thrust: self.thrust_of(pt.w),
             inertia: Axes::new(pt.j_h, self.j_v),

@@ -18,7 +18,7 @@ pub mod smdo_smc;
 
 use crate::adapt::{GainInputs, ThrustGain};
 use crate::axes::Axes;
-use crate::model::{Model, RateState};
+use crate::model::{Model, Point, RateState};
 use crate::observer::Estimate;
 use crate::plan::{PlanSample, Planner};
 use crate::reference::{RefSample, ReferenceGenerator};
@@ -92,10 +92,23 @@ impl ControlLaw {
     /// One tick; only the SMDO-SMC uses a plan's feed-forward.
     #[inline]
     pub fn step(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) -> Command {
-        match self {
-            ControlLaw::SmdoSmc(c) => c.step(est, r, plan),
-            ControlLaw::Pid(c) => c.step(est, r),
-            ControlLaw::Smc(c) => c.step(est, r),
+        self.step_at(est, r, plan, None)
+    }
+
+    /// [`ControlLaw::step`] given the model's point at the estimate, if the caller has it.
+    #[inline]
+    fn step_at(
+        &mut self,
+        est: &Estimate,
+        r: &RefSample,
+        plan: Option<&PlanSample>,
+        at_est: Option<&Point>,
+    ) -> Command {
+        match (self, at_est) {
+            (ControlLaw::SmdoSmc(c), Some(pt)) => c.step_at(est, r, plan, pt),
+            (ControlLaw::SmdoSmc(c), None) => c.step(est, r, plan),
+            (ControlLaw::Pid(c), _) => c.step(est, r),
+            (ControlLaw::Smc(c), _) => c.step(est, r),
         }
     }
 }
@@ -143,9 +156,9 @@ impl Controller {
     /// The thrust gain's tick: the estimate as the plan and the law take it (the SMDO's
     /// disturbance less the share the gain explains) and the gain.
     #[inline]
-    fn thrust_gain_step(&mut self, est: &Estimate) -> (Estimate, Axes<f64>) {
+    fn thrust_gain_step(&mut self, est: &Estimate) -> (Estimate, Axes<f64>, Option<Point>) {
         let Some((gain, model, duty)) = &mut self.thrust_gain else {
-            return (*est, Axes::splat(1.0));
+            return (*est, Axes::splat(1.0), None);
         };
         if !self.started {
             // As a fresh process: it has sent no command yet.
@@ -161,7 +174,7 @@ impl Controller {
         let terms = model.acceleration_terms_at(&x, *duty, &pt);
         let inputs = GainInputs {
             rate: est.rate,
-            model_accel: terms.total(Axes::splat(1.0), Axes::splat(0.0)),
+            model_accel: terms.f1 + terms.g1 * terms.thrust + terms.reaction,
             thrust_accel: terms.g1 * terms.thrust,
             shape: Axes::new(1.0, pt.cos_pitch()),
         };
@@ -174,7 +187,7 @@ impl Controller {
             disturbance: est.disturbance + gain.explained(),
             ..*est
         };
-        (residual, gain.gain())
+        (residual, gain.gain(), Some(pt))
     }
 
     /// Runs the planner's optimisation on a worker thread (see [`Planner::solve_on_worker`]):
@@ -230,7 +243,7 @@ impl Controller {
         }
         let mut r = self.reference.sample(k);
         let mut law_reset = !self.started;
-        let (est, thrust_scale) = &self.thrust_gain_step(est);
+        let (est, thrust_scale, at_est) = &self.thrust_gain_step(est);
         let plan = match &mut self.planner {
             Some(p) => {
                 let x = RateState {
@@ -260,7 +273,7 @@ impl Controller {
             self.law.reset(est, &r, plan.as_ref());
             self.started = true;
         }
-        let cmd = self.law.step(est, &r, plan.as_ref());
+        let cmd = self.law.step_at(est, &r, plan.as_ref(), at_est.as_ref());
         if let Some((_, _, duty)) = &mut self.thrust_gain {
             *duty = cmd.duty;
         }

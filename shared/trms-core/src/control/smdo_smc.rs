@@ -245,11 +245,25 @@ impl SmdoSmc {
     /// One tick; with a plan, `r` is the plan's state and its thrust is fed forward.
     #[inline]
     pub fn step(&mut self, est: &Estimate, r: &RefSample, plan: Option<&PlanSample>) -> Command {
+        // The model's terms at the estimate once, for the reactions and the backstepping.
+        let at_est = self.model.point(est.angle.v, est.rotor);
+        self.step_at(est, r, plan, &at_est)
+    }
+
+    /// [`SmdoSmc::step`] given the model's point at the estimate (which the controller's
+    /// thrust-gain estimate computes as well).
+    #[inline]
+    pub(crate) fn step_at(
+        &mut self,
+        est: &Estimate,
+        r: &RefSample,
+        plan: Option<&PlanSample>,
+        at_est: &Point,
+    ) -> Command {
+        let at_est = *at_est;
         let lam = self.cfg.lambda;
         let e = r.pos - est.angle;
         // The rate error less the reactions' fast kicks (their share of `est.rate`).
-        // The model's terms at the estimate once, for the reactions and the backstepping.
-        let at_est = self.model.point(est.angle.v, est.rotor);
         let ed = r.vel - est.rate + self.reaction_kick(&at_est, plan, e);
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
         let delta1 = self.virtual_control(est, r, e, ed, sigma, plan);
