@@ -1,4 +1,4 @@
-//! The rotors' thrust gain, estimated on line from the SMDO's disturbance estimate.
+//! The rotors' thrust gain, estimated on line from the rates the observer reports.
 //!
 //! What the model gets wrong about a rig is mostly its geometry (`trms robust`: given the
 //! truth's masses and lengths, the feasible truths' H+V p90 falls from 1.6x / 2.0x nominal
@@ -9,24 +9,25 @@
 //! the model answers every correction 30 % harder, and through the main rotor's 1.4 s lag
 //! that is an oscillation that grows (sample 141 of seed 1).
 //!
-//! The SMDO estimates `-d`, the acceleration the model misses, through its 4th-order filter
-//! `F = 1 / (gamma s + 1)^4`. If the truth's thrust acceleration is `k` times the model's
-//! `a_T = g1 rho1(x3)` and the rest of the miss is a balance error `b` in the shape `c` (the
-//! cosine of the pitch; 1 in yaw), then `d = (k - 1) a_T + b c` and, `k` and `b` being
-//! constants, `F[d] = (k - 1) F[a_T] + b F[c]`. The regressors go through the SMDO's own
-//! filter, so the estimate's lag is no error; an exponentially weighted least-squares fit
-//! of the two gives `k` and `b`, with a ridge that pulls `k` toward the model's 1 when the
-//! regressors do not tell the two apart (a beam held still: `a_T` balances `c`).
+//! Per axis, what the model missed over each tick, the rates' change less the model's
+//! acceleration, is fitted as `(k - 1) a_T + b c`: `a_T = g1 rho1(x3)` the model's thrust
+//! acceleration, `c` the balance error's shape (the cosine of the pitch; 1 in yaw). All three
+//! go through one second-order low-pass (the rate's change is noisy, and the filter's lag is
+//! no error when every signal has it). An exponentially weighted least-squares fit gives `k`
+//! and `b`, with a ridge that pulls `k` toward the model's 1 when the regressors do not tell
+//! the two apart (a beam held still: `a_T` balances `c`). The SMDO's own estimate is no use
+//! as the measured miss: its yaw filter (4 poles at 1.91 s) leaves nothing of the tail's
+//! thrust to fit.
 //!
-//! The gain is used by the plan (its thrust scale) and by the SMDO-SMC's feedback (which
-//! divides by the gain it believes); the balance share of the disturbance stays with the
-//! plan's disturbance as before. Disabled, nothing changes bit for bit.
+//! The gain is used by the plan (its thrust scale, and the hover duty it starts a new plan
+//! at) and by the SMDO-SMC's feedback (which divides by the gain it believes); the share of
+//! the SMDO's estimate that the gain explains, `(k - 1) F[a_T]` through the SMDO's filter
+//! `F`, is taken out of the disturbance both are given.
 
 use crate::axes::Axes;
-use crate::lti::{fourth_order_lowpass, DiscreteLti, LtiError};
+use crate::lti::{fourth_order_lowpass, second_order_lowpass, DiscreteLti, LtiError};
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -35,8 +36,10 @@ pub struct AdaptConfig {
     pub enabled: bool,
     /// The fit's memory (its forgetting time constant), s.
     pub memory_s: Axes<f64>,
-    /// The ridge toward the model's gain, in (rad/s^2)^2 s: how much evidence of
-    /// the thrust acceleration's own variation it takes to move the gain.
+    /// The ridge toward the model's gain, as a sum of squared thrust accelerations over ticks,
+    /// (rad/s^2)^2: each tick adds the square of the filtered thrust acceleration to the fit,
+    /// so against a memory of 10 s at 1 kHz a prior of 1 weighs as much as 10 000 ticks of a
+    /// 0.01 rad/s^2 variation (tiny: the ridge decides only where the data cannot).
     pub prior: Axes<f64>,
     /// The range the gain is held in (as a factor of the model's).
     pub gain_min: f64,
@@ -58,39 +61,6 @@ impl Default for AdaptConfig {
             settle_s: 3.0,
             fit_filter_s: 0.3,
         }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum AdaptError {
-    #[error("adapt.{0} must be positive and finite, got {1}")]
-    NotPositive(&'static str, f64),
-    #[error("adapt.gain_min..gain_max must be a range around 1, got {0}..{1}")]
-    Range(f64, f64),
-}
-
-impl AdaptConfig {
-    pub fn validate(&self) -> Result<(), AdaptError> {
-        let pos = |name, x: f64| {
-            if x.is_finite() && x > 0.0 {
-                Ok(())
-            } else {
-                Err(AdaptError::NotPositive(name, x))
-            }
-        };
-        pos("memory_s.h", self.memory_s.h)?;
-        pos("memory_s.v", self.memory_s.v)?;
-        pos("prior.h", self.prior.h)?;
-        pos("prior.v", self.prior.v)?;
-        pos("fit_filter_s", self.fit_filter_s)?;
-        if !(self.settle_s.is_finite() && self.settle_s >= 0.0) {
-            return Err(AdaptError::NotPositive("settle_s", self.settle_s));
-        }
-        let range = self.gain_min > 0.0 && self.gain_min <= 1.0;
-        if !(range && self.gain_max >= 1.0 && self.gain_max.is_finite()) {
-            return Err(AdaptError::Range(self.gain_min, self.gain_max));
-        }
-        Ok(())
     }
 }
 
@@ -132,8 +102,8 @@ impl Fit {
     }
 }
 
-/// What the estimate needs of one tick, per axis, at the estimated state and the duty
-/// applied over the last interval.
+/// What the estimate needs of one tick, per axis, at the estimated state and the duty that
+/// is applied over the coming interval (the one-tick delay: the last command).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainInputs {
     /// The estimated rates, rad/s.
@@ -155,24 +125,24 @@ impl GainInputs {
     }
 }
 
-/// A critically damped second-order low-pass `1 / (tau s + 1)^2` (two forward-Euler stages
-/// at 1 ms against tau of a few tenths of a second: the fit sees every signal through the
-/// same one, which is what matters).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct Lp2 {
-    a: f64,
-    b: f64,
+/// One signal through the fit's filter ([`crate::lti::second_order_lowpass`], exact ZOH).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Filtered {
+    x: SVector<f64, 2>,
 }
 
-impl Lp2 {
-    #[inline]
-    fn step(&mut self, alpha: f64, x: f64) -> f64 {
-        self.a += alpha * (x - self.a);
-        self.b += alpha * (self.a - self.b);
-        self.b
-    }
+impl Filtered {
+    /// At rest at `x`, as if it had been so for ever.
     fn at(x: f64) -> Self {
-        Self { a: x, b: x }
+        Self {
+            x: SVector::from([x, 0.0]),
+        }
+    }
+
+    #[inline]
+    fn step(&mut self, f: &DiscreteLti<2>, input: f64) -> f64 {
+        f.step(&mut self.x, input);
+        self.x[0]
     }
 }
 
@@ -185,10 +155,10 @@ pub struct ThrustGain {
     smdo_filter: Axes<DiscreteLti<4>>,
     smdo_thrust: Axes<SVector<f64, 4>>,
     /// The fit's filter, on the measured miss and on both regressors.
-    alpha: f64,
-    miss: Axes<Lp2>,
-    thrust: Axes<Lp2>,
-    shape: Axes<Lp2>,
+    fit_filter: DiscreteLti<2>,
+    miss: Axes<Filtered>,
+    thrust: Axes<Filtered>,
+    shape: Axes<Filtered>,
     /// The last tick's inputs (the rate's change over an interval is the acceleration at its
     /// start).
     last: Option<GainInputs>,
@@ -209,13 +179,14 @@ impl ThrustGain {
             DiscreteLti::zoh(a, b, dt)
         };
         let keep = cfg.memory_s.map(|m| (-dt / m).exp());
+        let (a, b) = second_order_lowpass(1.0 / cfg.fit_filter_s);
         Ok(Self {
             smdo_filter: Axes::new(f(gamma_s.h)?, f(gamma_s.v)?),
             smdo_thrust: Axes::splat(SVector::zeros()),
-            alpha: (dt / cfg.fit_filter_s).min(1.0),
-            miss: Axes::splat(Lp2::default()),
-            thrust: Axes::splat(Lp2::default()),
-            shape: Axes::splat(Lp2::default()),
+            fit_filter: DiscreteLti::zoh(a, b, dt)?,
+            miss: Axes::splat(Filtered::at(0.0)),
+            thrust: Axes::splat(Filtered::at(0.0)),
+            shape: Axes::splat(Filtered::at(0.0)),
             last: None,
             dt,
             fit: Axes::splat(Fit::default()),
@@ -228,22 +199,25 @@ impl ThrustGain {
         })
     }
 
-    /// Forgets everything: the gain is the model's until the fit has settled again.
+    /// Forgets everything: the gain is the model's until the fit has settled again. The
+    /// explained share starts at zero, as the SMDO's estimate does after its reset.
     pub fn reset(&mut self, x: &GainInputs) {
-        self.smdo_thrust = x.thrust_accel.map(|a| SVector::from([a, 0.0, 0.0, 0.0]));
-        self.miss = Axes::splat(Lp2::default());
-        self.thrust = x.thrust_accel.map(Lp2::at);
-        self.shape = x.shape.map(Lp2::at);
+        self.smdo_thrust = Axes::splat(SVector::zeros());
+        self.miss = Axes::splat(Filtered::at(0.0));
+        self.thrust = x.thrust_accel.map(Filtered::at);
+        self.shape = x.shape.map(Filtered::at);
         self.last = None;
         self.fit = Axes::splat(Fit::default());
         self.ticks = 0;
         self.gain = Axes::splat(1.0);
     }
 
-    /// One tick. Non-finite inputs leave the fit as it is.
+    /// One tick. Non-finite inputs leave the fit as it is (and the next tick starts a new
+    /// interval: a rate change over two ticks is no change over one).
     #[inline]
     pub fn step(&mut self, x: &GainInputs) {
         if !x.is_finite() {
+            self.last = None;
             return;
         }
         self.smdo_filter
@@ -258,15 +232,15 @@ impl ThrustGain {
         // What the model missed over the last interval: the rates' change less its
         // acceleration, and its regressors, all through the same filter.
         let miss = (x.rate - last.rate) / self.dt - last.model_accel;
-        let (lo, hi, al) = (self.cfg.gain_min, self.cfg.gain_max, self.alpha);
-        let y = Axes::new(self.miss.h.step(al, miss.h), self.miss.v.step(al, miss.v));
+        let (lo, hi, f) = (self.cfg.gain_min, self.cfg.gain_max, &self.fit_filter);
+        let y = Axes::new(self.miss.h.step(f, miss.h), self.miss.v.step(f, miss.v));
         let a = Axes::new(
-            self.thrust.h.step(al, last.thrust_accel.h),
-            self.thrust.v.step(al, last.thrust_accel.v),
+            self.thrust.h.step(f, last.thrust_accel.h),
+            self.thrust.v.step(f, last.thrust_accel.v),
         );
         let c = Axes::new(
-            self.shape.h.step(al, last.shape.h),
-            self.shape.v.step(al, last.shape.v),
+            self.shape.h.step(f, last.shape.h),
+            self.shape.v.step(f, last.shape.v),
         );
         self.fit.h.add(self.keep.h, self.ridge.h, a.h, c.h, y.h);
         self.fit.v.add(self.keep.v, self.ridge.v, a.v, c.v, y.v);
@@ -292,11 +266,11 @@ impl ThrustGain {
 }
 
 impl Axes<Fit> {
+    /// The gains held in `lo..=hi` (max then min: no panic on a range the configuration's
+    /// validation would have refused).
     fn map_gain(&self, lo: f64, hi: f64) -> Axes<f64> {
-        Axes::new(
-            (1.0 + self.h.gain_error()).clamp(lo, hi),
-            (1.0 + self.v.gain_error()).clamp(lo, hi),
-        )
+        let held = |f: &Fit| (1.0 + f.gain_error()).max(lo).min(hi);
+        Axes::new(held(&self.h), held(&self.v))
     }
 }
 
@@ -412,34 +386,5 @@ mod tests {
         };
         g.step(&x);
         assert_eq!(g.gain(), Axes::splat(1.2), "a NaN changes nothing");
-    }
-
-    #[test]
-    fn bad_settings_are_rejected() {
-        assert!(AdaptConfig::default().validate().is_ok());
-        for bad in [
-            AdaptConfig {
-                gain_min: 1.1,
-                ..on()
-            },
-            AdaptConfig {
-                gain_max: f64::INFINITY,
-                ..on()
-            },
-            AdaptConfig {
-                memory_s: Axes::new(0.0, 10.0),
-                ..on()
-            },
-            AdaptConfig {
-                fit_filter_s: f64::NAN,
-                ..on()
-            },
-            AdaptConfig {
-                settle_s: -1.0,
-                ..on()
-            },
-        ] {
-            assert!(bad.validate().is_err(), "{bad:?}");
-        }
     }
 }

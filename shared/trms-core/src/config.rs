@@ -271,9 +271,7 @@ impl Config {
             self.reference.prefilter_omega_rad_s,
         )?;
         self.validate_plan()?;
-        self.adapt
-            .validate()
-            .map_err(|e| invalid("adapt", e.to_string()))?;
+        self.validate_adapt()?;
         let s = &self.smdo_smc;
         positive_axes("smdo_smc.delta1_filter_rad_s", s.delta1_filter_rad_s)?;
         positive_axes("smdo_smc.lambda", s.lambda)?;
@@ -337,6 +335,30 @@ impl Config {
 }
 
 impl Config {
+    fn validate_adapt(&self) -> Result<(), ConfigError> {
+        let a = &self.adapt;
+        positive_axes("adapt.memory_s", a.memory_s)?;
+        positive_axes("adapt.prior", a.prior)?;
+        positive("adapt.fit_filter_s", a.fit_filter_s)?;
+        if !(a.settle_s.is_finite() && a.settle_s >= 0.0) {
+            return Err(invalid(
+                "adapt.settle_s",
+                "must be a finite number of seconds >= 0",
+            ));
+        }
+        let around_one = a.gain_min > 0.0 && a.gain_min <= 1.0 && a.gain_max >= 1.0;
+        if !(around_one && a.gain_max.is_finite()) {
+            return Err(invalid(
+                "adapt.gain_min",
+                format!(
+                    "gain_min..gain_max must be a finite range around 1 with gain_min > 0, got {}..{}",
+                    a.gain_min, a.gain_max
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     fn validate_plan(&self) -> Result<(), ConfigError> {
         let p = &self.plan;
         positive("plan.block_s", p.block_s)?;
@@ -538,6 +560,25 @@ mod tests {
         // And the section round-trips.
         let c = Config::from_toml_str("[model]\nkbal = 0.001\n").unwrap();
         assert_eq!(Config::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    #[test]
+    fn bad_adapt_settings_are_rejected_by_name() {
+        for (text, key) in [
+            ("[adapt]\ngain_min = 1.1\n", "adapt.gain_min"),
+            ("[adapt]\ngain_max = inf\n", "adapt.gain_min"),
+            (
+                "[adapt]\nmemory_s = { h = 0.0, v = 10.0 }\n",
+                "adapt.memory_s",
+            ),
+            ("[adapt]\nprior = { h = 1.0, v = -1.0 }\n", "adapt.prior"),
+            ("[adapt]\nfit_filter_s = nan\n", "adapt.fit_filter_s"),
+            ("[adapt]\nsettle_s = -1.0\n", "adapt.settle_s"),
+        ] {
+            let e = Config::from_toml_str(text).unwrap_err().to_string();
+            assert!(e.starts_with(key), "{text:?}: {e}");
+        }
+        assert!(Config::from_toml_str("[adapt]\nenabled = false\n").is_ok());
     }
 
     /// `configs/default.toml` says it is the built-in defaults: it must stay exactly that.

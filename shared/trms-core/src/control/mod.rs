@@ -147,9 +147,12 @@ impl Controller {
 
     /// The same controller with the rotors' thrust gain estimated against `model` (the
     /// observer's and the law's) and given to the plan and the law ([`crate::adapt`]). Only
-    /// a controller with a planner uses it.
+    /// a controller with a planner uses it: without one, this is the controller unchanged.
     pub fn with_thrust_gain(mut self, gain: ThrustGain, model: Model) -> Self {
-        self.thrust_gain = Some((gain, model, Axes::splat(0.0)));
+        if let Some(p) = self.planner.take() {
+            self.planner = Some(p.with_estimated_thrust_gain());
+            self.thrust_gain = Some((gain, model, Axes::splat(0.0)));
+        }
         self
     }
 

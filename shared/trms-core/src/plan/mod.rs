@@ -190,6 +190,9 @@ pub struct Planner {
     /// [`solve::plan_inputs`] takes it: the yaw torque, N m, and the pitch torque at level.
     load: Load,
     use_disturbance: bool,
+    /// The thrust gain is estimated ([`Planner::with_estimated_thrust_gain`]): a new plan
+    /// starts at the duty that holds its model still under its load and gain.
+    hover_under_load: bool,
     resync_threshold_rad: f64,
     resync_holdoff_ticks: u64,
     /// Tick of the last (re)start from the rig's state.
@@ -244,6 +247,7 @@ impl Planner {
             },
             load: Load::NONE,
             use_disturbance: cfg.use_disturbance_estimate,
+            hover_under_load: false,
             resync_threshold_rad: cfg.resync_threshold_rad,
             resync_holdoff_ticks: (cfg.resync_holdoff_s / dt).round() as u64,
             last_start_k: 0,
@@ -254,6 +258,15 @@ impl Planner {
             solve: SolveRunner::inline(block_ticks as f64 * dt),
             started: false,
         }
+    }
+
+    /// The planner of a controller that estimates the thrust gain ([`crate::adapt`]): new
+    /// plans start at the hover duty of the plan's own load and gain. Without the gain the
+    /// load would carry a lost share of thrust too (a loss of effectiveness), and the hover
+    /// duty would saturate: stabilize-loe took 5.79 s instead of 2.81 s.
+    pub fn with_estimated_thrust_gain(mut self) -> Self {
+        self.hover_under_load = true;
+        self
     }
 
     /// Runs the optimisation's iterations on a worker thread of their own instead of one unit
@@ -339,7 +352,7 @@ impl Planner {
         disturbance: Axes<f64>,
         thrust_scale: Axes<f64>,
     ) -> PlanSample {
-        if thrust_scale.is_finite() {
+        if thrust_scale.is_finite() && thrust_scale.h > 0.0 && thrust_scale.v > 0.0 {
             self.load.thrust_scale = thrust_scale;
         }
         // The model's terms at the plan's state once, for the disturbance, the output and the
@@ -442,11 +455,15 @@ impl Planner {
     }
 
     /// The duties that hold the plan's model still at `angle`, tail off: the main rotor's
-    /// thrust that balances gravity and the plan's load, at the plan's thrust gain. Where a
+    /// thrust that balances gravity and, with the thrust gain estimated, the plan's load at
+    /// the plan's gain. Where a
     /// new plan's first block ramps to and its knots start: a rig that rests level near zero
     /// thrust (a tail-heavy truth) had every new plan ramp toward the model's 0.8 first
     /// (`trms robust`, docs/control.md).
     fn hover_duty(&self, angle: Axes<f64>) -> Axes<f64> {
+        if !self.hover_under_load {
+            return Axes::new(0.0, self.map.hover_duty(angle.v));
+        }
         let load = self.load.torque.v * angle.v.cos() / self.model.p.l_m;
         let thrust = (self.model.hover_thrust(angle.v) - load) / self.load.thrust_scale.v;
         Axes::new(0.0, self.map.inverse(Axes::new(0.0, thrust)).v)
@@ -508,7 +525,7 @@ mod tests {
     /// beam at rest there does not accelerate (and without either it is the map's).
     #[test]
     fn the_hover_duty_balances_the_plans_load_and_gain() {
-        let mut p = planner();
+        let mut p = planner().with_estimated_thrust_gain();
         let pitch = 0.15;
         assert_eq!(
             p.hover_duty(Axes::new(0.0, pitch)).v,
