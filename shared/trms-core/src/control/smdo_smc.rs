@@ -186,15 +186,12 @@ impl SmdoSmc {
         let feedback = lam * ed * 2.0 + lam * lam * e + self.cfg.k2 * sigma + est.disturbance;
         let raw = match plan {
             Some(p) => {
+                // The rig answers a thrust with the plan's estimated gain ([`crate::adapt`];
+                // the disturbance estimate is then what the gain leaves unexplained). Without
+                // the estimate the gain is exactly 1, and so is this the plain `g1`.
                 let g1 = self.back.guarded_g1_of(p.cos_pitch, p.inertia.h);
-                if p.thrust_excess == Axes::splat(0.0) {
-                    p.thrust + (feedback + p.disturbance) / g1
-                } else {
-                    // The rig answers a thrust with the plan's estimated gain ([`crate::adapt`];
-                    // the disturbance estimate is then what the gain leaves unexplained).
-                    let gain = Axes::splat(1.0) + p.thrust_excess;
-                    p.thrust + (feedback + p.disturbance) / (g1 * gain)
-                }
+                let gain = Axes::splat(1.0) + p.thrust_excess;
+                p.thrust + (feedback + p.disturbance) / (g1 * gain)
             }
             None => {
                 let f1 = self.model.f1(est.angle, est.rate, est.rotor) + est.reaction;
@@ -260,16 +257,15 @@ impl SmdoSmc {
         plan: Option<&PlanSample>,
         at_est: &Point,
     ) -> Command {
-        let at_est = *at_est;
         let lam = self.cfg.lambda;
         let e = r.pos - est.angle;
         // The rate error less the reactions' fast kicks (their share of `est.rate`).
-        let ed = r.vel - est.rate + self.reaction_kick(&at_est, plan, e);
+        let ed = r.vel - est.rate + self.reaction_kick(at_est, plan, e);
         let sigma = ed + lam * e * 2.0 + lam * lam * self.int_e - self.sigma_offset;
         let delta1 = self.virtual_control(est, r, e, ed, sigma, plan);
         let duty = self.back.step_at(
             est,
-            &at_est,
+            at_est,
             delta1,
             sigma,
             plan.map(|p| (p.thrust, p.thrust_rate)),
