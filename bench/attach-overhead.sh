@@ -4,7 +4,12 @@
 # `trms monitor --zenoh --json` attached, alternated in the same minutes; and the remote
 # snapshot's age on arrival. Prints a markdown table; keeps every run under OUT.
 #   bench/attach-overhead.sh [SECONDS=30] [ROUNDS=2] [OUT=runs/attach-overhead]
-# Needs the release binaries (cargo build --release --workspace --bins) and python3.
+# With WINDOW=W: one run of SECONDS instead, the pollers attached and detached every W seconds
+# (a standalone trms-bridge on the run's configuration, and both monitors), and the chain
+# latency compared window by window (attach-windows.py): adjacent windows share the VM's
+# hour, which separate runs minutes apart do not.
+#   WINDOW=10 RT=80 bench/attach-overhead.sh 600
+# Needs the release binaries (cargo build --release --workspace --bins) and python3 (3.11+).
 set -euo pipefail
 secs=${1:-30}; rounds=${2:-2}; out=${3:-runs/attach-overhead}
 bin=${BIN:-$(cd "$(dirname "$0")/.." && pwd)/target/release}
@@ -25,26 +30,62 @@ run() { # NAME CONFIG ATTACH
   wait $r
   for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done
 }
+ages() { # remote monitor lines (JSON) -> "p50 / p99 / max (N snapshots)"
+  python3 -c '
+import json, sys
+ages = sorted(a for a in (json.loads(l).get("remote", {}).get("age_ms") for f in sys.argv[1:] for l in open(f) if l.strip()) if a is not None)
+q = lambda p: ages[min(len(ages) - 1, round(p * (len(ages) - 1)))]
+print(f"{q(0.5):.1f} / {q(0.99):.1f} / {ages[-1]:.1f} ({len(ages)} snapshots)" if ages else "-")
+' "$@"
+}
+if [ -n "${WINDOW:-}" ]; then
+  d="$out/windows"; rm -rf "$d" "$d".*
+  "$bin/trms" run --scenario sine --mode realtime --duration "$secs" --config "$out/alone.toml" --out "$d" --json > "$d.json" &
+  r=$! pids=()
+  trap 'for p in "${pids[@]}" $r; do kill "$p" 2>/dev/null || true; done' EXIT
+  for _ in $(seq 100); do [ -f "$d/pids.json" ] && break; sleep 0.1; done
+  sleep 1
+  # The run's own configuration (its instance, its iceoryx2 prefix), with the bridge on.
+  sed '/^\[bridge\]/,/^\[/{s/^enabled = false/enabled = true/;s#^listen = \[\]#listen = ["tcp/127.0.0.1:'"$port"'"]#}' \
+    "$d/stack.toml" > "$d.bridge.toml"
+  tick() { "$bin/trms" monitor --run "$d" --once --json --gather 0.1 2>/dev/null |
+    python3 -c 'import json, sys; print(json.load(sys.stdin)["tick"])' 2>/dev/null; }
+  kind=alone n=0
+  while kill -0 $r 2>/dev/null; do
+    t0=$(tick) || break
+    if [ $kind = attached ]; then
+      "$bin/trms-bridge" --config "$d.bridge.toml" > /dev/null 2>&1 & pids+=($!)
+      "$bin/trms" monitor --run "$d" --json > /dev/null 2>&1 & pids+=($!)
+      "$bin/trms" monitor --zenoh "tcp/127.0.0.1:$port" --json > "$d.remote-$n.jsonl" 2>/dev/null & pids+=($!)
+    fi
+    sleep "$WINDOW"
+    t1=$(tick) || break
+    for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done
+    pids=()
+    echo "$kind $t0 $t1" >> "$d.windows"
+    echo "window $n: $kind, ticks $t0-$t1" >&2
+    n=$((n + 1)); if [ $kind = alone ]; then kind=attached; else kind=alone; fi
+  done
+  wait $r || true
+  python3 "$(dirname "$0")/attach-windows.py" "$d" "$d.windows"
+  echo
+  echo "remote snapshot age ms, p50 / p99 / max: $(ages "$d".remote-*.jsonl)"
+  exit 0
+fi
 for i in $(seq "$rounds"); do
   echo "round $i/$rounds: alone" >&2; run "alone-$i" "$out/alone.toml" 0
   echo "round $i/$rounds: attached" >&2; run "attached-$i" "$out/attached.toml" 1
 done
-python3 - "$out" "$rounds" <<'PY'
-import json, sys, os
-out, rounds = sys.argv[1], int(sys.argv[2])
-print("| run | e2e p50 us | e2e p99 us | deadline misses | missing commands | remote age p50 / p99 / max ms |")
-print("|---|---|---|---|---|---|")
-for i in range(1, rounds + 1):
-    for kind in ("alone", "attached"):
-        s = json.load(open(f"{out}/{kind}-{i}.json"))
-        e = s["latency_us"]["e2e"]
-        age = "-"
-        f = f"{out}/{kind}-{i}.remote.jsonl"
-        if os.path.exists(f):
-            ages = sorted(json.loads(l).get("remote", {}).get("age_ms") for l in open(f) if l.strip())
-            ages = [a for a in ages if a is not None]
-            if ages:
-                q = lambda p: ages[min(len(ages) - 1, round(p * (len(ages) - 1)))]
-                age = f"{q(0.5):.1f} / {q(0.99):.1f} / {ages[-1]:.1f} ({len(ages)} snapshots)"
-        print(f'| {kind} {i} | {e["p50"]} | {e["p99"]} | {s["deadline_misses"]} | {s["plant"]["missing_commands"]} | {age} |')
-PY
+echo "| run | e2e p50 us | e2e p99 us | deadline misses | missing commands | remote age p50 / p99 / max ms |"
+echo "|---|---|---|---|---|---|"
+for i in $(seq "$rounds"); do
+  for kind in alone attached; do
+    f="$out/$kind-$i.remote.jsonl"
+    age=-; [ -f "$f" ] && age=$(ages "$f")
+    python3 -c '
+import json, sys
+s = json.load(open(sys.argv[1])); e = s["latency_us"]["e2e"]
+print("| %s | %s | %s | %s | %s | %s |" % (sys.argv[2], e["p50"], e["p99"], s["deadline_misses"], s["plant"]["missing_commands"], sys.argv[3]))
+' "$out/$kind-$i.json" "$kind $i" "$age"
+  done
+done
