@@ -22,6 +22,7 @@ import argparse
 import base64
 import json
 import math
+import random
 import statistics
 import struct
 import tomllib
@@ -202,9 +203,15 @@ def main():
         if len(logs) >= 2:
             m = statistics.fmean(logs)
             se = statistics.stdev(logs) / math.sqrt(len(logs))
+            # The median's interval by resampling the windows (a fixed seed: the same report
+            # from the same logs); the VM's stalls give the ratios a heavy tail that pulls the
+            # mean, not the median.
+            rng = random.Random(0)
+            boot = sorted(statistics.median(rng.choices(r, k=len(r))) for _ in range(2000))
             pairs[name] = {
                 "windows": len(logs),
                 "median_ratio": statistics.median(r),
+                "median_ci95": [boot[49], boot[1950]],
                 "mean_ratio": math.exp(m),
                 "ci95": [math.exp(m - 1.96 * se), math.exp(m + 1.96 * se)],
             }
@@ -223,11 +230,11 @@ def main():
     for kind, s in stats.items():
         print(f'| {kind} | {s["windows"]} | {s["ticks"]} | {s["p50"]:.1f} | {s["p99"]:.1f} | {s["over_1ms"]} |')
     print()
-    print("| attached / alone, each attached window against the alone ones beside it | windows | median | geometric mean | 95 % interval |")
-    print("|---|---|---|---|---|")
+    print("| attached / alone, each attached window against the alone ones beside it | windows | median (95 % interval) | geometric mean (95 % interval) |")
+    print("|---|---|---|---|")
     for name, p in pairs.items():
-        lo, hi = p["ci95"]
-        print(f'| {name} | {p["windows"]} | {p["median_ratio"]:.3f} | {p["mean_ratio"]:.3f} | {lo:.3f} - {hi:.3f} |')
+        (mlo, mhi), (lo, hi) = p["median_ci95"], p["ci95"]
+        print(f'| {name} | {p["windows"]} | {p["median_ratio"]:.3f} ({mlo:.3f} - {mhi:.3f}) | {p["mean_ratio"]:.3f} ({lo:.3f} - {hi:.3f}) |')
     print()
     print(
         f"ticks over 1 ms, each attached window against the alone ones beside it: more in {late_vs['more']},"
