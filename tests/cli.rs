@@ -391,6 +391,28 @@ fn a_robust_sample_reproduces_with_sim() {
             "{name}: sim {got}, robust {want}"
         );
     }
+    // The thrust gain the law estimated by the end, and the truth's over the model's (g1 at
+    // level), beside each other in the CSV.
+    let c =
+        trms_core::config::Config::from_toml_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
+    let truth = c.model().unwrap().g1(0.0) / c.controller_model().unwrap().g1(0.0);
+    for (ax, truth) in [("h", truth.h), ("v", truth.v)] {
+        let col = |name: &str| -> f64 { run.get(2, &format!("{name}_{ax}")).parse().unwrap() };
+        let got = v["thrust_gain"][ax].as_f64().unwrap();
+        assert!(
+            (col("law_square_thrust_gain") - got).abs() < 1e-3,
+            "{ax}: sim {got}"
+        );
+        assert!(
+            (col("truth_thrust_gain") - truth).abs() < 1e-3,
+            "{ax}: {truth}"
+        );
+        assert_ne!(
+            col("truth_thrust_gain"),
+            1.0,
+            "sample 2's truth is not the model"
+        );
+    }
 }
 
 /// `--model truth` gives the controller each sample's truth: the same truth as the mismatch

@@ -21,6 +21,10 @@ pub struct SimSummary {
     pub max_abs_angle: Axes<f64>,
     /// With a scheduled fault: when the error came back within 0.05 rad for good.
     pub recovery: Option<Recovery>,
+    /// The rotors' thrust gain the controller estimated by the end (`[adapt]`), as a factor
+    /// of its model's; absent where the law does not estimate it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thrust_gain: Option<Axes<f64>>,
     pub wall_time_ms: f64,
 }
 
@@ -50,6 +54,9 @@ impl SimSummary {
         row("chattering [1/s]", i.chattering);
         row("saturated [%]", i.saturation_fraction * 100.0);
         row("duty rms > 5 Hz", i.duty_rms_above_5hz);
+        if let Some(g) = self.thrust_gain {
+            row("thrust gain (est.)", g);
+        }
         if let Some(r) = &self.recovery {
             match r.recovered_after_s {
                 Some(s) => println!(

@@ -192,6 +192,9 @@ pub struct RunSummary {
     pub max_abs_angle: Axes<f64>,
     /// With a scheduled fault: how the run rode out the first one (band 0.05 rad).
     pub recovery: Option<Recovery>,
+    /// The thrust gain the controller estimated by the run's end ([`crate::adapt`]), if it
+    /// estimates one.
+    pub thrust_gain: Option<Axes<f64>>,
 }
 
 /// The band of [`RunSummary::recovery`], rad.
@@ -286,6 +289,7 @@ pub fn run_built_loop(
             max_abs_angle
         },
         recovery: recovery.map(|r| r.finish()),
+        thrust_gain: controller.thrust_gain(),
     })
 }
 

@@ -117,6 +117,26 @@ struct Sample {
     beats_pid: bool,
     /// What the truth's physics allows on both scenarios.
     physics: Physics,
+    /// The truth's thrust gain over the belief's (`g1` at level: `l / J`), and the law's own
+    /// estimate of it at the end of square and sine (where the law estimates it): how well the
+    /// estimate finds what the mismatch is made of.
+    thrust_gain: ThrustGains,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ThrustGains {
+    truth: Axes<f64>,
+    estimated: [Option<Axes<f64>>; 2],
+}
+
+impl ThrustGains {
+    fn of(cfg: &Config, estimated: [Option<Axes<f64>>; 2]) -> anyhow::Result<Self> {
+        let (truth, belief) = (cfg.model()?, cfg.controller_model()?);
+        Ok(Self {
+            truth: truth.g1(0.0) / belief.g1(0.0),
+            estimated,
+        })
+    }
 }
 
 /// What the sample's truth allows on both scenarios, whatever the controller
@@ -361,20 +381,35 @@ fn physics(cfg: &Config) -> anyhow::Result<Physics> {
     Ok(p)
 }
 
-/// Runs square and sine with `law`: (indices, bounded).
-fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<([f64; 4], bool)> {
+/// What [`run_pair`] tells of one law on both scenarios.
+struct Pair {
+    /// Error indices: square h, v, sine h, v.
+    indices: [f64; 4],
+    bounded: bool,
+    /// The thrust gain the law estimated by the end of each scenario.
+    thrust_gain: [Option<Axes<f64>>; 2],
+}
+
+/// Runs square and sine with `law`.
+fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<Pair> {
     let mut out = [0.0; 4];
     let mut bounded = true;
+    let mut thrust_gain = [None; 2];
     for (j, sc) in SCENARIOS.into_iter().enumerate() {
         let (s, _) = simulate(cfg, sc, law, None, false, PlanSolve::Inline)?;
         out[2 * j] = s.indices.error_index.h;
         out[2 * j + 1] = s.indices.error_index.v;
+        thrust_gain[j] = s.thrust_gain;
         bounded &= !s.diverged
             && s.max_abs_angle.v <= PITCH_BOUND
             && s.max_abs_angle.h <= YAW_BOUND
             && s.indices.error_index.is_finite();
     }
-    Ok((out, bounded))
+    Ok(Pair {
+        indices: out,
+        bounded,
+        thrust_gain,
+    })
 }
 
 fn percentiles(mut v: Vec<f64>) -> Percentiles {
@@ -425,22 +460,23 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
     // only (stderr), never into --json.
     let bar = indicatif::ProgressBar::new(configs.len() as u64);
     let results = par_map(&configs, |(i, cfg, _)| -> anyhow::Result<Sample> {
-        let (ours, bounded) = run_pair(cfg, law)?;
-        let (pid, _) = run_pair(cfg, LawKind::Pid)?;
+        let ours = run_pair(cfg, law)?;
+        let pid = run_pair(cfg, LawKind::Pid)?.indices;
         bar.inc(1);
         let sum = |x: &[f64; 4], j: usize| x[2 * j] + x[2 * j + 1];
         Ok(Sample {
             index: *i,
-            law: ours,
+            law: ours.indices,
             pid,
-            bounded,
-            beats_pid: (0..2).all(|j| sum(&ours, j) < sum(&pid, j)),
+            bounded: ours.bounded,
+            beats_pid: (0..2).all(|j| sum(&ours.indices, j) < sum(&pid, j)),
             physics: physics(cfg)?,
+            thrust_gain: ThrustGains::of(cfg, ours.thrust_gain)?,
         })
     });
     bar.finish_and_clear();
     let samples: Vec<Sample> = results.into_iter().collect::<anyhow::Result<_>>()?;
-    let (nominal_run, _) = run_pair(&base, law)?;
+    let nominal_run = run_pair(&base, law)?.indices;
     let n = samples.len() as f64;
     let col = |j: usize| samples.iter().map(|s| s.law[j]).collect::<Vec<f64>>();
     let sums = |j: usize| {
@@ -589,6 +625,12 @@ fn write_out(
             "reach",
             "holds_reference",
             "level_duty",
+            "truth_thrust_gain_h",
+            "truth_thrust_gain_v",
+            "law_square_thrust_gain_h",
+            "law_square_thrust_gain_v",
+            "law_sine_thrust_gain_h",
+            "law_sine_thrust_gain_v",
         ]
         .map(String::from),
     );
@@ -610,6 +652,15 @@ fn write_out(
                         .map_or(String::new(), |d| format!("{d:.4}")),
                 ]),
         );
+        let g = &s.thrust_gain;
+        rec.extend([g.truth.h, g.truth.v].map(|x| format!("{x:.4}")));
+        // Empty where the law estimates no gain.
+        for e in g.estimated {
+            rec.extend(
+                [e.map(|e| e.h), e.map(|e| e.v)]
+                    .map(|x| x.map_or(String::new(), |x| format!("{x:.4}"))),
+            );
+        }
         w.write_record(&rec)?;
     }
     w.flush()?;

@@ -142,6 +142,7 @@ pub fn simulate(
             diverged: s.diverged,
             max_abs_angle: s.max_abs_angle,
             recovery: s.recovery,
+            thrust_gain: s.thrust_gain,
             wall_time_ms,
         },
         rows,

@@ -214,6 +214,12 @@ impl Controller {
         }
     }
 
+    /// The rotors' thrust gain as estimated now (1 until it has settled), if this controller
+    /// estimates it ([`Controller::with_thrust_gain`]).
+    pub fn thrust_gain(&self) -> Option<Axes<f64>> {
+        self.thrust_gain.as_ref().map(|(g, _, _)| g.gain())
+    }
+
     pub fn has_planner(&self) -> bool {
         self.planner.is_some()
     }
