@@ -39,29 +39,38 @@ print(f"{q(0.5):.1f} / {q(0.99):.1f} / {ages[-1]:.1f} ({len(ages)} snapshots)" i
 ' "$@"
 }
 if [ -n "${WINDOW:-}" ]; then
+  # attach-windows.py drops 2 s at each end of a window and counts whole seconds.
+  [ "$WINDOW" -ge 7 ] 2>/dev/null || { echo "WINDOW must be a whole number of seconds >= 7" >&2; exit 2; }
   d="$out/windows"; rm -rf "$d" "$d".*
   "$bin/trms" run --scenario sine --mode realtime --duration "$secs" --config "$out/alone.toml" --out "$d" --json > "$d.json" &
   r=$! pids=()
-  trap 'for p in "${pids[@]}" $r; do kill "$p" 2>/dev/null || true; done' EXIT
+  stop_pollers() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; pids=(); }
+  trap 'stop_pollers; kill $r 2>/dev/null || true' EXIT
+  trap 'exit 130' INT TERM
   for _ in $(seq 100); do [ -f "$d/pids.json" ] && break; sleep 0.1; done
   sleep 1
   # The run's own configuration (its instance, its iceoryx2 prefix), with the bridge on.
   sed '/^\[bridge\]/,/^\[/{s/^enabled = false/enabled = true/;s#^listen = \[\]#listen = ["tcp/127.0.0.1:'"$port"'"]#}' \
     "$d/stack.toml" > "$d.bridge.toml"
+  grep -q '^enabled = true' "$d.bridge.toml" || { echo "cannot enable the bridge in $d.bridge.toml" >&2; exit 1; }
   tick() { "$bin/trms" monitor --run "$d" --once --json --gather 0.1 2>/dev/null |
     python3 -c 'import json, sys; print(json.load(sys.stdin)["tick"])' 2>/dev/null; }
   kind=alone n=0
+  # A window whose ticks cannot be read (the run has ended, or the one-shot monitor failed)
+  # ends the windows: said, and its pollers stopped before the analysis.
   while kill -0 $r 2>/dev/null; do
-    t0=$(tick) || break
+    t0=$(tick) || { echo "window $n: no tick to start it (the run ended?)" >&2; break; }
     if [ $kind = attached ]; then
       "$bin/trms-bridge" --config "$d.bridge.toml" > /dev/null 2>&1 & pids+=($!)
       "$bin/trms" monitor --run "$d" --json > /dev/null 2>&1 & pids+=($!)
       "$bin/trms" monitor --zenoh "tcp/127.0.0.1:$port" --json > "$d.remote-$n.jsonl" 2>/dev/null & pids+=($!)
     fi
     sleep "$WINDOW"
-    t1=$(tick) || break
-    for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done
-    pids=()
+    t1=$(tick) || { echo "window $n: no tick to end it (the run ended?)" >&2; stop_pollers; break; }
+    stop_pollers
+    if [ $kind = attached ] && [ ! -s "$d.remote-$n.jsonl" ]; then
+      echo "window $n: the remote monitor saw no snapshot (is the bridge up?)" >&2
+    fi
     echo "$kind $t0 $t1" >> "$d.windows"
     echo "window $n: $kind, ticks $t0-$t1" >&2
     n=$((n + 1)); if [ $kind = alone ]; then kind=attached; else kind=alone; fi

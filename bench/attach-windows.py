@@ -5,7 +5,7 @@
 
 RUN_DIR holds the logger's `chain-intervals.hlog` (one HdrHistogram per second of ticks, the
 chain latency: command published - tick scheduled, ns). WINDOWS is a text file of lines
-`attached|alone FIRST_TICK LAST_TICK` (written by `attach-overhead.sh` with `WINDOW=S`). Each
+`attached|alone FIRST_TICK LAST_TICK` (written by `attach-overhead.sh` with `WINDOW=W`). Each
 second that lies wholly inside a window, less S seconds at each end (default 2: the start of
 a zenoh session, a monitor's attach and the one-shot monitor that reads the window's ticks are
 bursts that the steady state does not have), counts for the window's kind.
@@ -22,13 +22,15 @@ import argparse
 import base64
 import json
 import math
+import os
 import random
 import statistics
 import struct
+import sys
 import tomllib
 import zlib
 
-# The cookies as the Rust crate writes them (the Java ones with 0x10 set).
+# The V2 cookies (plain and deflated), as the Rust crate and the Java library write them.
 V2 = 0x1C849313
 V2_DEFLATE = 0x1C849314
 
@@ -178,7 +180,9 @@ def ratios_of(windows, ratios, late):
             alone = [quantile(*merge(b), q) for b in beside]
             ratios[name].append(quantile(*attached, q) / math.exp(statistics.fmean(map(math.log, alone))))
         # Late ticks are few and come in the VM's stalls: compared by sign, window by window.
-        late.append(over(*attached, 1000.0) - statistics.fmean(over(*merge(b), 1000.0) for b in beside))
+        # Per 1000 ticks: a window's whole seconds may differ in number.
+        per_k = lambda h: 1000.0 * over(*h, 1000.0) / max(1, sum(h[1].values()))
+        late.append(per_k(attached) - statistics.fmean(per_k(merge(b)) for b in beside))
 
 
 def main():
@@ -192,14 +196,17 @@ def main():
     every, ratios, late = [], {"p50": [], "p99": []}, []
     for run_dir, windows_file in zip(a.runs[::2], a.runs[1::2]):
         with open(f"{run_dir}/stack.toml", "rb") as f:
-            rate_hz = tomllib.load(f)["loop"]["rate_hz"]
+            rate_hz = round(tomllib.load(f)["loop"]["rate_hz"])  # as the logger counts
+        if os.path.exists(f"{run_dir}/chain-intervals.1.hlog"):
+            print(f"warning: {run_dir}: a restarted logger's later segments are not read", file=sys.stderr)
         windows = windows_of(windows_file, read_log(f"{run_dir}/chain-intervals.hlog"), rate_hz, a.skip)
         ratios_of(windows, ratios, late)
         every += windows
     stats = kinds(every)
     pairs = {}
     for name, r in ratios.items():
-        logs = [math.log(x) for x in r if x > 0 and math.isfinite(x)]
+        kept = [x for x in r if x > 0 and math.isfinite(x)]
+        logs = [math.log(x) for x in kept]
         if len(logs) >= 2:
             m = statistics.fmean(logs)
             se = statistics.stdev(logs) / math.sqrt(len(logs))
@@ -207,11 +214,11 @@ def main():
             # from the same logs); the VM's stalls give the ratios a heavy tail that pulls the
             # mean, not the median.
             rng = random.Random(0)
-            boot = sorted(statistics.median(rng.choices(r, k=len(r))) for _ in range(2000))
+            boot = sorted(statistics.median(rng.choices(kept, k=len(kept))) for _ in range(2000))
             pairs[name] = {
                 "windows": len(logs),
-                "median_ratio": statistics.median(r),
-                "median_ci95": [boot[49], boot[1950]],
+                "median_ratio": statistics.median(kept),
+                "median_ci95": [boot[49], boot[1949]],
                 "mean_ratio": math.exp(m),
                 "ci95": [math.exp(m - 1.96 * se), math.exp(m + 1.96 * se)],
             }
@@ -238,7 +245,7 @@ def main():
     print()
     print(
         f"ticks over 1 ms, each attached window against the alone ones beside it: more in {late_vs['more']},"
-        f" fewer in {late_vs['fewer']}, as many in {late_vs['same']} (median difference {late_vs['median_difference']})"
+        f" fewer in {late_vs['fewer']}, as many in {late_vs['same']} (median difference {late_vs['median_difference']:.2f} per 1000 ticks)"
     )
 
 

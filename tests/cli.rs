@@ -391,12 +391,17 @@ fn a_robust_sample_reproduces_with_sim() {
             "{name}: sim {got}, robust {want}"
         );
     }
-    // The thrust gain the law estimated by the end, and the truth's over the model's (g1 at
-    // level), beside each other in the CSV.
+    // The thrust gain the law estimated by the end, and the truth's over the model's beside
+    // it: thrust per unit of the polynomial (`kbal`) times arm over inertia at level.
     let c =
         trms_core::config::Config::from_toml_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
-    let truth = c.model().unwrap().g1(0.0) / c.controller_model().unwrap().g1(0.0);
-    for (ax, truth) in [("h", truth.h), ("v", truth.v)] {
+    let gain = |p: &trms_core::params::Params| {
+        let m = trms_core::model::Model::new(*p).unwrap();
+        // J_h at level is E + F (D sin^2 vanishes).
+        trms_core::Axes::new(p.kbal * p.l_t / (m.e + m.f), p.kbal * p.l_m / m.j_v)
+    };
+    let (t, b) = (gain(&c.plant), gain(&c.controller_params()));
+    for (ax, truth) in [("h", t.h / b.h), ("v", t.v / b.v)] {
         let col = |name: &str| -> f64 { run.get(2, &format!("{name}_{ax}")).parse().unwrap() };
         let got = v["thrust_gain"][ax].as_f64().unwrap();
         assert!(
@@ -407,10 +412,9 @@ fn a_robust_sample_reproduces_with_sim() {
             (col("truth_thrust_gain") - truth).abs() < 1e-3,
             "{ax}: {truth}"
         );
-        assert_ne!(
-            col("truth_thrust_gain"),
-            1.0,
-            "sample 2's truth is not the model"
+        assert!(
+            (truth - 1.0).abs() > 1e-3,
+            "sample 2's truth is not the model ({ax}: {truth})"
         );
     }
 }

@@ -117,23 +117,27 @@ struct Sample {
     beats_pid: bool,
     /// What the truth's physics allows on both scenarios.
     physics: Physics,
-    /// The truth's thrust gain over the belief's (`g1` at level: `l / J`), and the law's own
-    /// estimate of it at the end of square and sine (where the law estimates it): how well the
-    /// estimate finds what the mismatch is made of.
-    thrust_gain: ThrustGains,
+    /// The truth's thrust gain beside the law's estimate of it.
+    thrust_gain: GainCheck,
 }
 
+/// How well the law's thrust-gain estimate ([`trms_core::adapt`]) finds the truth's: the
+/// truth's thrust acceleration per unit of the thrust polynomial over the belief's,
+/// `kbal l / J` at level (`l_t / J_h(0)` in yaw, `l_m / J_v` in pitch), beside the estimate
+/// at the end of each scenario.
 #[derive(Debug, Clone, Copy)]
-struct ThrustGains {
+struct GainCheck {
     truth: Axes<f64>,
+    /// At the end of the square and of the sine ([`SCENARIOS`]' order); `None` where the law
+    /// estimates no gain.
     estimated: [Option<Axes<f64>>; 2],
 }
 
-impl ThrustGains {
+impl GainCheck {
     fn of(cfg: &Config, estimated: [Option<Axes<f64>>; 2]) -> anyhow::Result<Self> {
-        let (truth, belief) = (cfg.model()?, cfg.controller_model()?);
+        let gain = |m: &trms_core::model::Model| m.g1(0.0) * m.p.kbal;
         Ok(Self {
-            truth: truth.g1(0.0) / belief.g1(0.0),
+            truth: gain(&cfg.model()?) / gain(&cfg.controller_model()?),
             estimated,
         })
     }
@@ -382,16 +386,17 @@ fn physics(cfg: &Config) -> anyhow::Result<Physics> {
 }
 
 /// What [`run_pair`] tells of one law on both scenarios.
-struct Pair {
+struct LawRuns {
     /// Error indices: square h, v, sine h, v.
     indices: [f64; 4],
+    /// Both runs stayed within the bounds, finite.
     bounded: bool,
     /// The thrust gain the law estimated by the end of each scenario.
     thrust_gain: [Option<Axes<f64>>; 2],
 }
 
 /// Runs square and sine with `law`.
-fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<Pair> {
+fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<LawRuns> {
     let mut out = [0.0; 4];
     let mut bounded = true;
     let mut thrust_gain = [None; 2];
@@ -405,7 +410,7 @@ fn run_pair(cfg: &Config, law: LawKind) -> anyhow::Result<Pair> {
             && s.max_abs_angle.h <= YAW_BOUND
             && s.indices.error_index.is_finite();
     }
-    Ok(Pair {
+    Ok(LawRuns {
         indices: out,
         bounded,
         thrust_gain,
@@ -471,7 +476,7 @@ pub fn run(a: RobustArgs) -> anyhow::Result<()> {
             bounded: ours.bounded,
             beats_pid: (0..2).all(|j| sum(&ours.indices, j) < sum(&pid, j)),
             physics: physics(cfg)?,
-            thrust_gain: ThrustGains::of(cfg, ours.thrust_gain)?,
+            thrust_gain: GainCheck::of(cfg, ours.thrust_gain)?,
         })
     });
     bar.finish_and_clear();
