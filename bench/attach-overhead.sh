@@ -17,18 +17,26 @@ mkdir -p "$out"
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 printf '[stack]\nrt_priority = %s\n' "${RT:-0}" > "$out/alone.toml"
 printf '[stack]\nrt_priority = %s\n[bridge]\nenabled = true\nlisten = ["tcp/127.0.0.1:%s"]\n' "${RT:-0}" "$port" > "$out/attached.toml"
+pids=()
+start_run() { # DIR CONFIG: a realtime sine run in the background ($r), once its services are up
+  "$bin/trms" run --scenario sine --mode realtime --duration "$secs" --config "$2" --out "$1" --json > "$1.json" &
+  r=$!
+  for _ in $(seq 100); do [ -f "$1/pids.json" ] && break; sleep 0.1; done
+  sleep 1
+}
+start_pollers() { # DIR REMOTE_OUT: a local and a remote monitor on the run in DIR
+  "$bin/trms" monitor --run "$1" --json > /dev/null 2>&1 & pids+=($!)
+  "$bin/trms" monitor --zenoh "tcp/127.0.0.1:$port" --json > "$2" 2>/dev/null & pids+=($!)
+}
+stop_pollers() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; pids=(); }
+trap 'stop_pollers; [ -n "${r:-}" ] && kill $r 2>/dev/null || true' EXIT
+trap 'exit 130' INT TERM
 run() { # NAME CONFIG ATTACH
   local d="$out/$1"; rm -rf "$d"
-  "$bin/trms" run --scenario sine --mode realtime --duration "$secs" --config "$2" --out "$d" --json > "$d.json" &
-  local r=$! pids=()
-  if [ "$3" = 1 ]; then
-    for _ in $(seq 100); do [ -f "$d/pids.json" ] && break; sleep 0.1; done
-    sleep 1
-    "$bin/trms" monitor --run "$d" --json > "$d.local.jsonl" 2>/dev/null & pids+=($!)
-    "$bin/trms" monitor --zenoh "tcp/127.0.0.1:$port" --json > "$d.remote.jsonl" 2>/dev/null & pids+=($!)
-  fi
+  start_run "$d" "$2"
+  [ "$3" = 1 ] && start_pollers "$d" "$d.remote.jsonl"
   wait $r
-  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done
+  stop_pollers
 }
 ages() { # remote monitor lines (JSON) -> "p50 / p99 / max (N snapshots)"
   python3 -c '
@@ -42,13 +50,7 @@ if [ -n "${WINDOW:-}" ]; then
   # attach-windows.py drops 2 s at each end of a window and counts whole seconds.
   [ "$WINDOW" -ge 7 ] 2>/dev/null || { echo "WINDOW must be a whole number of seconds >= 7" >&2; exit 2; }
   d="$out/windows"; rm -rf "$d" "$d".*
-  "$bin/trms" run --scenario sine --mode realtime --duration "$secs" --config "$out/alone.toml" --out "$d" --json > "$d.json" &
-  r=$! pids=()
-  stop_pollers() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; pids=(); }
-  trap 'stop_pollers; kill $r 2>/dev/null || true' EXIT
-  trap 'exit 130' INT TERM
-  for _ in $(seq 100); do [ -f "$d/pids.json" ] && break; sleep 0.1; done
-  sleep 1
+  start_run "$d" "$out/alone.toml"
   # The run's own configuration (its instance, its iceoryx2 prefix), with the bridge on.
   sed '/^\[bridge\]/,/^\[/{s/^enabled = false/enabled = true/;s#^listen = \[\]#listen = ["tcp/127.0.0.1:'"$port"'"]#}' \
     "$d/stack.toml" > "$d.bridge.toml"
@@ -62,8 +64,7 @@ if [ -n "${WINDOW:-}" ]; then
     t0=$(tick) || { echo "window $n: no tick to start it (the run ended?)" >&2; break; }
     if [ $kind = attached ]; then
       "$bin/trms-bridge" --config "$d.bridge.toml" > /dev/null 2>&1 & pids+=($!)
-      "$bin/trms" monitor --run "$d" --json > /dev/null 2>&1 & pids+=($!)
-      "$bin/trms" monitor --zenoh "tcp/127.0.0.1:$port" --json > "$d.remote-$n.jsonl" 2>/dev/null & pids+=($!)
+      start_pollers "$d" "$d.remote-$n.jsonl"
     fi
     sleep "$WINDOW"
     t1=$(tick) || { echo "window $n: no tick to end it (the run ended?)" >&2; stop_pollers; break; }

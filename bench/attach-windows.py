@@ -166,23 +166,27 @@ def kinds(windows):
     return stats
 
 
+def late_per_1000(hist):
+    """Ticks over 1 ms per 1000 (a window's whole seconds may differ in number)."""
+    layout, counts = hist
+    return 1000.0 * over(layout, counts, 1000.0) / max(1, sum(counts.values()))
+
+
 def ratios_of(windows, ratios, late):
     """Each attached window against the alone windows beside it (the geometric mean of the
     one before and the one after, where both are there): a drift over the run cancels."""
-    for i, (kind, secs) in enumerate(windows):
+    merged = [merge(secs) for _, secs in windows]
+    for i, (kind, _) in enumerate(windows):
         if kind != "attached":
             continue
-        beside = [windows[j][1] for j in (i - 1, i + 1) if 0 <= j < len(windows) and windows[j][0] == "alone"]
+        beside = [merged[j] for j in (i - 1, i + 1) if 0 <= j < len(windows) and windows[j][0] == "alone"]
         if not beside:
             continue
-        attached = merge(secs)
         for q, name in ((0.5, "p50"), (0.99, "p99")):
-            alone = [quantile(*merge(b), q) for b in beside]
-            ratios[name].append(quantile(*attached, q) / math.exp(statistics.fmean(map(math.log, alone))))
+            alone = [quantile(*b, q) for b in beside]
+            ratios[name].append(quantile(*merged[i], q) / math.exp(statistics.fmean(map(math.log, alone))))
         # Late ticks are few and come in the VM's stalls: compared by sign, window by window.
-        # Per 1000 ticks: a window's whole seconds may differ in number.
-        per_k = lambda h: 1000.0 * over(*h, 1000.0) / max(1, sum(h[1].values()))
-        late.append(per_k(attached) - statistics.fmean(per_k(merge(b)) for b in beside))
+        late.append(late_per_1000(merged[i]) - statistics.fmean(map(late_per_1000, beside)))
 
 
 def main():
