@@ -5,9 +5,9 @@
 # snapshot's age on arrival. Prints a markdown table; keeps every run under OUT.
 #   bench/attach-overhead.sh [SECONDS=30] [ROUNDS=2] [OUT=runs/attach-overhead]
 # With WINDOW=W: one run of SECONDS instead, the pollers attached and detached every W seconds
-# (a standalone trms-bridge on the run's configuration, and both monitors), and the chain
-# latency compared window by window (attach-windows.py): adjacent windows share the VM's
-# hour, which separate runs minutes apart do not.
+# (a standalone trms-bridge on the run's configuration, and both monitors), and the plant's
+# e2e and the chain latency compared window by window (attach-windows.py): adjacent windows
+# share the VM's hour, which separate runs minutes apart do not.
 #   WINDOW=10 RT=80 bench/attach-overhead.sh 600
 # Needs the release binaries (cargo build --release --workspace --bins) and python3 (3.11+).
 set -euo pipefail
@@ -77,8 +77,10 @@ if [ -n "${WINDOW:-}" ]; then
     n=$((n + 1)); if [ $kind = alone ]; then kind=attached; else kind=alone; fi
   done
   wait $r || true
-  python3 "$(dirname "$0")/attach-windows.py" "$d" "$d.windows"
-  echo
+  for metric in e2e chain; do
+    python3 "$(dirname "$0")/attach-windows.py" --metric $metric "$d" "$d.windows"
+    echo
+  done
   echo "remote snapshot age ms, p50 / p99 / max: $(ages "$d".remote-*.jsonl)"
   exit 0
 fi

@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
-"""The loop's chain latency in the windows of one run with the pollers attached and detached.
+"""The loop's latency in the windows of one run with the pollers attached and detached.
 
-    attach-windows.py RUN_DIR WINDOWS [RUN_DIR WINDOWS ...] [--skip S] [--json]
+    attach-windows.py RUN_DIR WINDOWS [RUN_DIR WINDOWS ...] [--metric e2e|chain] [--skip S] [--json]
 
-RUN_DIR holds the logger's `chain-intervals.hlog` (one HdrHistogram per second of ticks, the
-chain latency: command published - tick scheduled, ns). WINDOWS is a text file of lines
+RUN_DIR holds the logger's `latency-intervals.hlog`: one HdrHistogram per second of ticks of
+each latency, ns, tagged `e2e` (command taken by the plant - tick scheduled: the plant's own
+end-to-end figure, its deadline) and `chain` (command published - tick scheduled). A run of
+an older logger has `chain-intervals.hlog`, the chain only. WINDOWS is a text file of lines
 `attached|alone FIRST_TICK LAST_TICK` (written by `attach-overhead.sh` with `WINDOW=W`). Each
 second that lies wholly inside a window, less S seconds at each end (default 2: the start of
 a zenoh session, a monitor's attach and the one-shot monitor that reads the window's ticks are
@@ -84,14 +86,17 @@ class Layout:
         return ((s + 1) << shift) - 1
 
 
-def read_log(path):
-    """{second: (layout, counts)} of the log, the second of the interval's start tick."""
+def read_log(path, metric):
+    """{second: (layout, counts)} of the log's histograms tagged `metric`, the second of the
+    interval's start tick."""
     seconds = {}
     for line in open(path):
         if line.startswith("#") or line.startswith('"') or not line.strip():
             continue
         fields = line.strip().split(",")
         if fields[0].startswith("Tag="):
+            if fields[0] != f"Tag={metric}":
+                continue
             fields = fields[1:]
         start, _length, max_ns, b64 = fields[0], fields[1], float(fields[2]), fields[3]
         lowest, digits, counts = decode(b64)
@@ -192,6 +197,7 @@ def ratios_of(windows, ratios, late):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", metavar="RUN_DIR WINDOWS", help="one or more runs, each with its windows file")
+    ap.add_argument("--metric", choices=("e2e", "chain"), default="e2e", help="which latency (default: the plant's e2e)")
     ap.add_argument("--skip", type=int, default=2, help="seconds dropped at each window's ends")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -201,9 +207,15 @@ def main():
     for run_dir, windows_file in zip(a.runs[::2], a.runs[1::2]):
         with open(f"{run_dir}/stack.toml", "rb") as f:
             rate_hz = round(tomllib.load(f)["loop"]["rate_hz"])  # as the logger counts
-        if os.path.exists(f"{run_dir}/chain-intervals.1.hlog"):
+        name = "latency-intervals"
+        if not os.path.exists(f"{run_dir}/{name}.hlog") and a.metric == "chain":
+            name = "chain-intervals"
+        if os.path.exists(f"{run_dir}/{name}.1.hlog"):
             print(f"warning: {run_dir}: a restarted logger's later segments are not read", file=sys.stderr)
-        windows = windows_of(windows_file, read_log(f"{run_dir}/chain-intervals.hlog"), rate_hz, a.skip)
+        seconds = read_log(f"{run_dir}/{name}.hlog", a.metric)
+        if not seconds:
+            raise SystemExit(f"{run_dir}/{name}.hlog has no `{a.metric}` histogram")
+        windows = windows_of(windows_file, seconds, rate_hz, a.skip)
         ratios_of(windows, ratios, late)
         every += windows
     stats = kinds(every)
@@ -232,11 +244,11 @@ def main():
         "same": sum(d == 0 for d in late),
         "median_difference": statistics.median(late) if late else None,
     }
-    result = {"skip_s": a.skip, "kinds": stats, "ratios": pairs, "late_ticks": late_vs}
+    result = {"metric": a.metric, "skip_s": a.skip, "kinds": stats, "ratios": pairs, "late_ticks": late_vs}
     if a.json:
         print(json.dumps(result, indent=1))
         return
-    print("| windows | count | seconds' ticks | chain p50 us | chain p99 us | ticks over 1 ms |")
+    print(f"| windows | count | seconds' ticks | {a.metric} p50 us | {a.metric} p99 us | ticks over 1 ms |")
     print("|---|---|---|---|---|---|")
     for kind, s in stats.items():
         print(f'| {kind} | {s["windows"]} | {s["ticks"]} | {s["p50"]:.1f} | {s["p99"]:.1f} | {s["over_1ms"]} |')

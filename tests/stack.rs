@@ -130,6 +130,34 @@ fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
         );
     }
     assert!(s.latency_us.wake.count >= 3000);
+    // The logger's per-second histograms hold every tick's chain latency and every command
+    // the plant took (each measurement carries the previous tick's e2e), second by second.
+    let per_tag = interval_counts(&dir.path("run").join("latency-intervals.hlog"));
+    assert_eq!(per_tag["chain"], (s.cycles, 5), "{per_tag:?}");
+    assert_eq!(per_tag["e2e"], (s.latency_us.e2e.count, 4), "{per_tag:?}");
+}
+
+/// Per tag of an interval log: (values over all its intervals, intervals).
+fn interval_counts(path: &std::path::Path) -> std::collections::BTreeMap<String, (u64, u64)> {
+    use base64::Engine;
+    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut per_tag = std::collections::BTreeMap::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        let LogEntry::Interval(i) = entry.expect("an interval log") else {
+            continue;
+        };
+        let raw = base64::engine::general_purpose::STANDARD
+            .decode(i.encoded_histogram())
+            .expect("base64");
+        let h: hdrhistogram::Histogram<u64> = hdrhistogram::serialization::Deserializer::new()
+            .deserialize(&mut raw.as_slice())
+            .expect("a histogram");
+        let tag = i.tag().map_or("", |t| t.as_str()).to_string();
+        let e: &mut (u64, u64) = per_tag.entry(tag).or_default();
+        *e = (e.0 + h.len(), e.1 + 1);
+    }
+    per_tag
 }
 
 #[test]

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2};
 use trms_contract::stack::{StackConfig, Transport, Wait};
 use trms_contract::summary::{
     self, ControllerSummary, LatencySummary, ObserverSummary, PlantSummary, SummaryError,
@@ -396,7 +396,7 @@ fn gather(
         duration_s: spec.duration_s,
         payload_bytes: spec.payload_bytes,
         message_bytes: [
-            (Topic::Measurement, message_len::<MeasurementV1>(cfg)),
+            (Topic::Measurement, message_len::<MeasurementV2>(cfg)),
             (Topic::Estimate, message_len::<EstimateV2>(cfg)),
             (Topic::Command, message_len::<CommandV2>(cfg)),
         ]

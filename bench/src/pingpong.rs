@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;
 use thiserror::Error;
-use trms_contract::samples::{EstimateV2, MeasurementV1, Sample, Stamp};
+use trms_contract::samples::{EstimateV2, MeasurementV2, Sample, Stamp};
 use trms_contract::stack::{StackConfig, Transport, Wait};
 use trms_contract::summary::{self, LatencySummary, SummaryError};
 use trms_contract::topic::ServiceId;
@@ -146,7 +146,7 @@ fn sample<T: Sample>(seq: u64) -> T {
 /// end-of-run marker; records the ping-to-pong direction.
 pub fn pong(cfg: &StackConfig) -> Result<(), PingError> {
     let ports = Ports::open(cfg, Endpoint::Service(ServiceId::Observer))?;
-    let mut rx = ports.subscriber::<MeasurementV1>(Wake::Polled, 16)?;
+    let mut rx = ports.subscriber::<MeasurementV2>(Wake::Polled, 16)?;
     let mut tx = ports.publisher::<EstimateV2>()?;
     ports.mark_ready()?;
     let mut lat = Latency::new(u64::MAX);
@@ -183,12 +183,12 @@ pub fn pong(cfg: &StackConfig) -> Result<(), PingError> {
 pub fn ping(cfg: &StackConfig, duration_s: f64) -> Result<(Latency, u64, u64), PingError> {
     let ports = Ports::open(cfg, Endpoint::Service(ServiceId::Controller))?;
     let mut rx = ports.subscriber::<EstimateV2>(Wake::Polled, 16)?;
-    let mut tx: Box<dyn Publish<MeasurementV1>> = ports.publisher()?;
+    let mut tx: Box<dyn Publish<MeasurementV2>> = ports.publisher()?;
     // The pong side is up once its ports are (sockets: its ready mark; iceoryx2: a
     // subscriber of ours), bounded.
     let up = ports.await_peers(
         Duration::from_secs(20),
-        |p| p.receivers_present::<MeasurementV1>(),
+        |p| p.receivers_present::<MeasurementV2>(),
         || {},
     );
     if !up {
@@ -199,12 +199,12 @@ pub fn ping(cfg: &StackConfig, duration_s: f64) -> Result<(Latency, u64, u64), P
     let end = now_ns() + (duration_s * 1e9) as u64;
     let mut seq = 0u64;
     while seq < WARMUP || now_ns() < end {
-        tx.publish(&sample::<MeasurementV1>(seq));
+        tx.publish(&sample::<MeasurementV2>(seq));
         let rec = (seq >= WARMUP).then_some(&mut lat);
         await_seq(&mut *rx, seq, rec, &mut corrupt)?;
         seq += 1;
     }
-    tx.publish_reliably(&MeasurementV1::end_of_run(0, 0), END_OF_RUN_PATIENCE);
+    tx.publish_reliably(&MeasurementV2::end_of_run(0, 0), END_OF_RUN_PATIENCE);
     Ok((lat, seq - WARMUP, corrupt))
 }
 

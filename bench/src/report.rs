@@ -253,7 +253,7 @@ fn header(s: &mut String, r: &MatrixReport<'_>) {
         "Measured {} on {} ({} cores), Linux {}; SCHED_OTHER (no real-time privileges used), \
          timer slack 1 ns, no CPU pinning. Command: `{}`. Each cell ran {} s, then the raw timer \
          (an empty loop of absolute-time sleeps) ran {} s at the same rate, so every figure has \
-         its baseline from the same minutes; a discarded warm-up cell runs first. Smallest payload: the stack's samples are 128-144 B, \
+         its baseline from the same minutes; a discarded warm-up cell runs first. Smallest payload: the stack's samples are 136-160 B, \
          so \"64 B\" means the samples at their natural size.\n",
         m.date_utc, m.cpu, m.cores, m.kernel, r.command, r.cell_duration_s, r.cell_duration_s
     );

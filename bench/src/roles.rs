@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Sample};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2, Sample};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::{self, LatencySummary, SummaryError};
 use trms_runtime::clock::{now_ns, sleep_until};
@@ -71,7 +71,7 @@ impl<T: Sample> Tap<T> {
 /// woken by the publishers, counts what it got and what it lost, until the end of the run.
 pub fn passive(cfg: &StackConfig, i: usize, max_s: f64) -> Result<(), PassiveError> {
     let ports = Ports::open(cfg, Endpoint::Extra(i))?;
-    let mut m = Tap::<MeasurementV1>::open(&ports)?;
+    let mut m = Tap::<MeasurementV2>::open(&ports)?;
     let mut e = Tap::<EstimateV2>::open(&ports)?;
     let mut c = Tap::<CommandV2>::open(&ports)?;
     ports.mark_ready()?;

@@ -19,7 +19,7 @@ use link::Link;
 use std::path::PathBuf;
 use std::time::Duration;
 use trms_contract::bridge::{Key, Keys};
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2};
 use trms_contract::summary::BridgeSummary;
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
@@ -158,7 +158,7 @@ fn collect(out: &mut Outbox, s: SampleRef<'_>, decimation: u64) {
         SampleRef::Measurement(m) if every(m.stamp.seq) && !m.stamp.is_end_of_run() => {
             out.samples.push((
                 Key::Measurement,
-                sample_encoding::<MeasurementV1>(),
+                sample_encoding::<MeasurementV2>(),
                 encode_sample(m),
             ))
         }

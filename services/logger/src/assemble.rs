@@ -2,7 +2,7 @@
 //! every seq of every topic either received or counted missing, every tick either assembled
 //! or counted incomplete.
 
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2};
 use trms_contract::summary::Seqs;
 use trms_core::sim::TickRecord;
 
@@ -22,7 +22,7 @@ pub enum Tick<'a> {
 }
 
 pub struct Assembler {
-    meas: Vec<MeasurementV1>,
+    meas: Vec<MeasurementV2>,
     est: Vec<EstimateV2>,
     cmds: Vec<CommandV2>,
     next_row: u64,
@@ -41,7 +41,7 @@ fn slot(k: u64) -> usize {
 
 impl Assembler {
     pub fn new(dt: f64) -> Self {
-        let mut m = MeasurementV1::default();
+        let mut m = MeasurementV2::default();
         m.stamp.seq = EMPTY;
         let mut e = EstimateV2::default();
         e.stamp.seq = EMPTY;
@@ -62,7 +62,7 @@ impl Assembler {
         }
     }
 
-    pub fn measurement(&mut self, m: &MeasurementV1) {
+    pub fn measurement(&mut self, m: &MeasurementV2) {
         self.measurement.see(m.stamp.seq);
         self.meas[slot(m.stamp.seq)] = *m;
     }
@@ -132,8 +132,8 @@ impl Assembler {
 mod tests {
     use super::*;
 
-    fn at(k: u64) -> (MeasurementV1, EstimateV2, CommandV2) {
-        let mut m = MeasurementV1::default();
+    fn at(k: u64) -> (MeasurementV2, EstimateV2, CommandV2) {
+        let mut m = MeasurementV2::default();
         m.stamp.seq = k;
         let mut e = EstimateV2::default();
         e.stamp.seq = k;

@@ -13,10 +13,10 @@ mod outputs;
 
 use assemble::{Assembler, Tick};
 use end::{Poll, RunEnd};
-use outputs::{next_segment, Outputs};
+use outputs::{next_segment, Interval, Outputs};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV1, Sample};
+use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV2, Sample};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::LoggerSummary;
 use trms_contract::topic::ServiceId;
@@ -53,7 +53,7 @@ struct Inputs {
     health: Box<dyn Subscribe<HealthV1>>,
     command: Box<dyn Subscribe<CommandV2>>,
     estimate: Box<dyn Subscribe<EstimateV2>>,
-    measurement: Box<dyn Subscribe<MeasurementV1>>,
+    measurement: Box<dyn Subscribe<MeasurementV2>>,
 }
 
 impl Inputs {
@@ -131,7 +131,7 @@ fn run() -> i32 {
         }
     };
     hb.stopping();
-    out.flush();
+    out.close();
     let seg = out.segment;
     let s = LoggerSummary {
         segment: seg,
@@ -194,6 +194,10 @@ fn log_until_end(
         let (m_any, m_end) = drain(&mut *inputs.measurement, |m| {
             asm.measurement(m);
             out.sample(m);
+            if m.command_e2e_ns > 0 && !m.stamp.is_end_of_run() {
+                let k = m.stamp.seq.saturating_sub(1);
+                out.interval(Interval::E2e, k, m.command_e2e_ns);
+            }
         })?;
         drain(&mut *inputs.health, |h| out.health(h))?;
         let (e_any, _) = drain(&mut *inputs.estimate, |e| {

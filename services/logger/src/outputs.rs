@@ -17,6 +17,9 @@ use trms_core::sim::{TickRecord, TrajectoryRow};
 
 use trms_contract::run::{segment_file as segment, LOST_TICKS_FILE as LOST_FILE};
 
+/// The per-second latency histograms ([`Interval`]).
+pub const INTERVALS_FILE: &str = "latency-intervals.hlog";
+
 /// The first segment number with no files yet in `dir`.
 pub fn next_segment(dir: &Path) -> u32 {
     (0..)
@@ -67,7 +70,7 @@ fn open_out(path: &Path, quota: &Rc<Cell<u64>>) -> (Box<dyn Write>, bool) {
     }
 }
 
-/// Trajectory rows, raw samples, health reports and the chain-latency interval log of one
+/// Trajectory rows, raw samples, health reports and the latency interval log of one
 /// logger segment, and the counts of what could not be written (over all segments).
 pub struct Outputs {
     traj: csv::Writer<Box<dyn Write>>,
@@ -103,8 +106,28 @@ pub fn quota(quota_mb: f64) -> Rc<Cell<u64>> {
     }))
 }
 
-/// One histogram per second of ticks of the chain latency (command k published minus tick
-/// k's schedule), in HdrHistogram's interval-log format.
+/// The latencies the interval log keeps, each under its own tag.
+#[derive(Clone, Copy)]
+pub enum Interval {
+    /// Command k published minus tick k's schedule (the command's stamps).
+    Chain = 0,
+    /// Command k taken by the plant minus tick k's schedule: the plant's own e2e, the loop's
+    /// deadline (measurement k+1 carries it).
+    E2e = 1,
+}
+
+impl Interval {
+    fn tag(self) -> &'static str {
+        match self {
+            Interval::Chain => "chain",
+            Interval::E2e => "e2e",
+        }
+    }
+}
+
+/// One histogram per second of ticks of each [`Interval`], in HdrHistogram's interval-log
+/// format (`Tag=chain,...`, `Tag=e2e,...`), so that a benchmark can compare seconds within
+/// one run, where the VM's drift between runs cancels.
 struct IntervalLog {
     writer: hdrhistogram::serialization::interval_log::IntervalLogWriter<
         'static,
@@ -112,8 +135,15 @@ struct IntervalLog {
         Box<dyn Write>,
         hdrhistogram::serialization::V2Serializer,
     >,
-    h: hdrhistogram::Histogram<u64>,
+    series: [Series; 2],
     ticks_per_interval: u64,
+}
+
+/// The open second of one latency.
+struct Series {
+    h: hdrhistogram::Histogram<u64>,
+    /// Which second of ticks `h` holds.
+    second: u64,
 }
 
 impl Outputs {
@@ -143,7 +173,7 @@ impl Outputs {
         let mut lost =
             csv::Writer::from_writer(open_out(&dir.join(segment(LOST_FILE, seg)), &quota).0);
         let _ = lost.write_record(["first_tick", "last_tick"]);
-        let ilog_path = dir.join(segment("chain-intervals.hlog", seg));
+        let ilog_path = dir.join(segment(INTERVALS_FILE, seg));
         let ilog = IntervalLog::open(open_out(&ilog_path, &quota).0, rate_hz)
             .map_err(|e| eprintln!("warning: cannot write {}: {e}", ilog_path.display()))
             .ok();
@@ -188,7 +218,7 @@ impl Outputs {
                 "samples.bin",
                 "health.csv",
                 LOST_FILE,
-                "chain-intervals.hlog",
+                INTERVALS_FILE,
             ] {
                 let _ = std::fs::remove_file(dir.join(segment(name, seg)));
             }
@@ -222,11 +252,16 @@ impl Outputs {
         }
     }
 
+    /// Tick k's latency `which` into the interval log.
+    pub fn interval(&mut self, which: Interval, k: u64, ns: u64) {
+        if let Some(l) = &mut self.ilog {
+            l.record(which, k, ns);
+        }
+    }
+
     /// One assembled tick into trajectory.csv and the interval log.
     pub fn row(&mut self, rec: &TickRecord, chain_ns: u64) {
-        if let Some(l) = &mut self.ilog {
-            l.record(rec.k, chain_ns);
-        }
+        self.interval(Interval::Chain, rec.k, chain_ns);
         if !self.traj_failed && self.traj.serialize(TrajectoryRow::from(rec)).is_err() {
             eprintln!(
                 "warning: cannot write {}; further rows are counted, not written",
@@ -265,6 +300,15 @@ impl Outputs {
         ]);
     }
 
+    /// At the end: the interval log's open seconds (the e2e's last one is whole: its last
+    /// value comes after the chain's), then everything flushed.
+    pub fn close(&mut self) {
+        if let Some(l) = &mut self.ilog {
+            l.write_open();
+        }
+        self.flush();
+    }
+
     pub fn flush(&mut self) {
         // A buffered write's failure shows here: the same as a failed write.
         if self.traj.flush().is_err() && !self.traj_failed {
@@ -292,31 +336,53 @@ impl IntervalLog {
             Box::leak(Box::new(hdrhistogram::serialization::V2Serializer::new()));
         let base = std::time::SystemTime::now();
         let writer = hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder::new()
-            .add_comment("trms-logger: chain latency (command published - tick scheduled), ns")
+            .add_comment("trms-logger: per second of ticks, ns")
+            .add_comment("Tag=chain: command k published - tick k scheduled")
+            .add_comment("Tag=e2e: command k taken by the plant - tick k scheduled")
             .with_base_time(base)
             .with_start_time(base)
             .begin_log_with(out, ser)
             .map_err(|e| format!("{e:?}"))?;
+        let series = || -> Result<Series, String> {
+            Ok(Series {
+                h: hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                    .map_err(|e| format!("{e:?}"))?,
+                second: 0,
+            })
+        };
         Ok(Self {
             writer,
-            h: hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
-                .map_err(|e| format!("{e:?}"))?,
+            series: [series()?, series()?],
             ticks_per_interval: rate_hz.round().max(1.0) as u64,
         })
     }
 
-    fn record(&mut self, k: u64, ns: u64) {
-        let _ = self.h.record(ns.max(1));
-        if (k + 1).is_multiple_of(self.ticks_per_interval) {
-            let per = self.ticks_per_interval;
-            let start = Duration::from_secs((k + 1 - per) / per);
-            let _ = self.writer.write_histogram(
-                &self.h,
-                start,
-                Duration::from_secs(1),
-                hdrhistogram::serialization::interval_log::Tag::new("chain"),
-            );
-            self.h.reset();
+    /// A second is written when a tick of another second comes (a second whose last ticks
+    /// were lost is not merged into the next), or at the end ([`Outputs::close`]).
+    fn record(&mut self, which: Interval, k: u64, ns: u64) {
+        let second = k / self.ticks_per_interval;
+        if second != self.series[which as usize].second {
+            self.write(which);
+            self.series[which as usize].second = second;
         }
+        let _ = self.series[which as usize].h.record(ns.max(1));
+    }
+
+    fn write(&mut self, which: Interval) {
+        let s = &mut self.series[which as usize];
+        if !s.h.is_empty() {
+            let _ = self.writer.write_histogram(
+                &s.h,
+                Duration::from_secs(s.second),
+                Duration::from_secs(1),
+                hdrhistogram::serialization::interval_log::Tag::new(which.tag()),
+            );
+        }
+        s.h.reset();
+    }
+
+    fn write_open(&mut self) {
+        self.write(Interval::Chain);
+        self.write(Interval::E2e);
     }
 }

@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::time::Duration;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Stamp, Start};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2, Stamp, Start};
 use trms_contract::summary::ObserverSummary;
 use trms_contract::topic::ServiceId;
 use trms_core::Axes;
@@ -41,7 +41,7 @@ fn run() -> i32 {
     let mut cmds = ports
         .subscriber::<CommandV2>(Wake::Polled, LOOP_BUFFER)
         .or_exit(exit::IPC);
-    let mut svc = StageService::<MeasurementV1, EstimateV2>::open(
+    let mut svc = StageService::<MeasurementV2, EstimateV2>::open(
         ports,
         ServiceId::Observer,
         Position::Measurement,
@@ -57,7 +57,7 @@ fn run() -> i32 {
     // The first sample of this process starts the observer afresh; a gap restarts it.
     let mut last_k: Option<u64> = None;
     let code = svc.run(
-        &mut |m: &MeasurementV1, after_gap: bool, health: &mut HealthReporter| {
+        &mut |m: &MeasurementV2, after_gap: bool, health: &mut HealthReporter| {
             let k = m.stamp.seq;
             let start = match last_k {
                 None => Start::NewProcess,

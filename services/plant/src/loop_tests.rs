@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use trms_contract::rig::RigSection;
-use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV2, Stamp};
 use trms_contract::stack::{Mode, StackConfig, StackSection, Transport, Wait};
 use trms_contract::summary::{Episode, SendStats};
 use trms_contract::topic::ServiceId;
@@ -22,15 +22,15 @@ use trms_runtime::transport::{Endpoint, Msg, Ports, Publish, Subscribe, Transpor
 use trms_runtime::waiter::{Position, Waiter};
 
 /// Published measurements, shared with the stand-in controller.
-type Published = Arc<Mutex<Vec<MeasurementV1>>>;
+type Published = Arc<Mutex<Vec<MeasurementV2>>>;
 
 struct Tx(Published);
 
-impl Publish<MeasurementV1> for Tx {
-    fn publish(&mut self, m: &MeasurementV1) {
+impl Publish<MeasurementV2> for Tx {
+    fn publish(&mut self, m: &MeasurementV2) {
         self.0.lock().unwrap().push(*m);
     }
-    fn publish_reliably(&mut self, m: &MeasurementV1, _within: std::time::Duration) {
+    fn publish_reliably(&mut self, m: &MeasurementV2, _within: std::time::Duration) {
         self.publish(m);
     }
     fn stats(&self) -> SendStats {
@@ -184,6 +184,15 @@ fn failing_reads_and_writes_of_the_board_put_the_loop_in_its_safe_state_in_that_
     let v = -10.0 + 2048.0 / 4095.0 * 20.0;
     assert_eq!(m[0].angle, [std::f64::consts::PI / 10.0 * v; 2]);
     assert!(m[0].truth_angle[0].is_nan(), "hardware has no truth");
+    // Each measurement carries the e2e of the command taken for the tick before it: none
+    // before the first, none after a tick without a measurement (so without a command), and
+    // together what the plant's own histogram counted but command 99's, taken at tick 100,
+    // whose measurement was not read (never a stale one later).
+    let carried = |k: u64| m.iter().find(|x| x.stamp.seq == k).unwrap().command_e2e_ns;
+    assert_eq!((carried(0), carried(130)), (0, 0));
+    assert!((1..100).chain(131..400).all(|k| carried(k) > 0));
+    let with_e2e = m.iter().filter(|x| x.command_e2e_ns > 0).count() as u64;
+    assert_eq!(with_e2e + 1, lp.stats.e2e.summary().count);
     // In the safe state the duties written ramp to zero at the configured slew.
     let s = seen.lock().unwrap();
     let main: Vec<u32> = s

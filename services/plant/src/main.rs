@@ -20,7 +20,7 @@ use checkpoint::{Checkpoint, Counters, Resumed};
 use std::path::PathBuf;
 use std::time::Duration;
 use ticks::{Life, PlantLoop, Schedule, Stats};
-use trms_contract::samples::{CommandV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, MeasurementV2};
 use trms_contract::stack::{Mode, StackConfig};
 use trms_contract::summary::PlantSummary;
 use trms_contract::topic::ServiceId;
@@ -135,7 +135,7 @@ fn run() -> i32 {
     hb.ready("ports up, waiting for the loop to be wired");
     let wait = Duration::from_millis(cfg.stack.wait_for_peers_ms);
     let wired =
-        |p: &Ports| p.receivers_present::<MeasurementV1>() && p.publisher_present::<CommandV2>();
+        |p: &Ports| p.receivers_present::<MeasurementV2>() && p.publisher_present::<CommandV2>();
     if !ports.await_peers(wait, wired, || hb.alive()) && !wait.is_zero() {
         eprintln!("warning: starting before the loop is wired (observer/controller missing?)");
     }

@@ -12,7 +12,7 @@
 
 use crate::checkpoint::{self, Counters};
 use crate::rig::Rig;
-use trms_contract::samples::{CommandV2, MeasurementV1, Sample, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV2, Sample, Stamp};
 use trms_contract::stack::Mode;
 use trms_contract::summary::Episode;
 use trms_core::gate::{Gate, GateEvent, Offer, SafeCause};
@@ -48,6 +48,9 @@ pub struct Schedule {
 pub struct Stats {
     pub wake: Latency,
     pub e2e: Latency,
+    /// The e2e of the command taken since the last measurement (0: none), which the next
+    /// measurement carries.
+    pub taken_e2e_ns: u64,
     pub hop: Latency,
     pub send: Latency,
     pub corrupt: u64,
@@ -67,6 +70,7 @@ impl Stats {
         Self {
             wake: Latency::new(d.wake * 1000),
             e2e: Latency::new(d.e2e * 1000),
+            taken_e2e_ns: 0,
             hop: Latency::new(d.hop * 1000),
             send: Latency::new(d.hop * 1000),
             corrupt: 0,
@@ -92,7 +96,7 @@ pub struct Life<'a> {
 pub struct PlantLoop<R: Rig> {
     pub gate: Gate,
     pub rig: R,
-    pub tx: Box<dyn Publish<MeasurementV1>>,
+    pub tx: Box<dyn Publish<MeasurementV2>>,
     pub rx: Box<dyn Subscribe<CommandV2>>,
     pub tick_wait: Waiter,
     pub command_wait: Waiter,
@@ -117,7 +121,8 @@ fn offer(gate: &mut Gate, stats: &mut Stats, prev_sched: u64, m: Msg<CommandV2>)
         Msg::Whole(c) => {
             if gate.offer(c.stamp.seq, c.duty()) == Offer::Taken {
                 let now = now_ns();
-                stats.e2e.record(now.saturating_sub(prev_sched));
+                stats.taken_e2e_ns = now.saturating_sub(prev_sched).max(1);
+                stats.e2e.record(stats.taken_e2e_ns);
                 stats.hop.record(now.saturating_sub(c.stamp.published_ns));
             }
         }
@@ -238,6 +243,8 @@ impl<R: Rig> PlantLoop<R> {
     fn drive(&mut self, k: u64, sched: u64, late: u64, duty: Axes<f64>) -> Option<usize> {
         let write = self.rig.write(k, duty);
         let read = self.rig.read(k, duty);
+        // Command k-1's e2e goes with measurement k or with none (a failed read).
+        let e2e = std::mem::take(&mut self.stats.taken_e2e_ns);
         if write.is_err() {
             self.stats.io_write_failures += 1;
         }
@@ -251,7 +258,7 @@ impl<R: Rig> PlantLoop<R> {
                 };
                 let truth = truth.unwrap_or_else(nan_state);
                 self.tx
-                    .publish(&MeasurementV1::new(stamp, &m, &truth, late));
+                    .publish(&MeasurementV2::new(stamp, &m, &truth, late, e2e));
                 self.stats.send.record_since(published);
             }
             Err(_) => self.stats.io_read_failures += 1,
@@ -300,6 +307,6 @@ impl<R: Rig> PlantLoop<R> {
         let _ = self.rig.write(self.schedule.last + 1, Axes::splat(0.0));
         let now = now_ns();
         self.tx
-            .publish_reliably(&MeasurementV1::end_of_run(now, now), END_OF_RUN_PATIENCE);
+            .publish_reliably(&MeasurementV2::end_of_run(now, now), END_OF_RUN_PATIENCE);
     }
 }

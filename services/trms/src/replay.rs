@@ -20,7 +20,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use trms_contract::binlog::{self, Frame, LogError, ReadReport};
 use trms_contract::run::segment_file;
-use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV1, Sample, Start};
+use trms_contract::samples::{CommandV2, EstimateV2, MeasurementV2, Sample, Start};
 use trms_core::control::Controller;
 use trms_core::observer::{Estimate, Observer};
 use trms_core::Axes;
@@ -116,7 +116,7 @@ pub struct LogCounts {
 /// Every sample of a run's log, by seq (all segments).
 #[derive(Default)]
 pub struct Log {
-    pub meas: BySeq<MeasurementV1>,
+    pub meas: BySeq<MeasurementV2>,
     pub est: BySeq<EstimateV2>,
     /// The controller's command of each tick (other publishers' commands are set aside).
     pub cmd: BySeq<CommandV2>,
@@ -274,7 +274,7 @@ fn stream_within(dir: &Path, mut r: Replayer, window: u64) -> anyhow::Result<Str
 /// The three topics' frames not yet joined into a tick, each queue in rising seq order.
 #[derive(Default)]
 struct Join {
-    meas: VecDeque<MeasurementV1>,
+    meas: VecDeque<MeasurementV2>,
     est: VecDeque<EstimateV2>,
     cmd: VecDeque<CommandV2>,
     /// The last seq queued of each topic (measurement, estimate, command).
@@ -511,7 +511,7 @@ impl Replayer {
         &mut self,
         k: u64,
         rec_e: &EstimateV2,
-        m: Option<&MeasurementV1>,
+        m: Option<&MeasurementV2>,
         rec_c: Option<&CommandV2>,
     ) {
         // The observer's last step was on the previous estimate the log holds.
@@ -564,7 +564,7 @@ impl Replayer {
         &mut self,
         k: u64,
         rec_e: &EstimateV2,
-        m: &MeasurementV1,
+        m: &MeasurementV2,
         last_est: Option<u64>,
     ) -> Estimate {
         match rec_e.start() {
@@ -607,7 +607,7 @@ impl Replayer {
     fn row(
         &self,
         k: u64,
-        m: &MeasurementV1,
+        m: &MeasurementV2,
         rec_c: &CommandV2,
         c: &trms_core::control::Command,
     ) -> ReplayRow {
@@ -682,7 +682,9 @@ mod tests {
                 ..Default::default()
             };
             let truth = RateState::default();
-            topics[0].push(Frame::Measurement(MeasurementV1::new(stamp, &m, &truth, 0)));
+            topics[0].push(Frame::Measurement(MeasurementV2::new(
+                stamp, &m, &truth, 0, 0,
+            )));
             let est = EstimateV2::new(stamp, &e, 0, 0, delta1, Start::Continuing);
             topics[1].push(Frame::Estimate(est));
             topics[2].push(Frame::Command(CommandV2::new(stamp, &c, &r, 0, false)));
@@ -874,8 +876,8 @@ mod tests {
         }
     }
 
-    fn meas(seq: u64, angle: f64) -> MeasurementV1 {
-        MeasurementV1 {
+    fn meas(seq: u64, angle: f64) -> MeasurementV2 {
+        MeasurementV2 {
             stamp: Stamp {
                 seq,
                 ..Default::default()
@@ -913,7 +915,7 @@ mod tests {
         }
         b.finish();
         let mut c = b.cursor();
-        let found = |c: &mut Cursor<'_, MeasurementV1>, k| c.get(k).map(|m| m.angle[0]);
+        let found = |c: &mut Cursor<'_, MeasurementV2>, k| c.get(k).map(|m| m.angle[0]);
         let forward: Vec<Option<f64>> = (0..=22).map(|k| found(&mut c, k)).collect();
         let want: Vec<Option<f64>> = (0..=22)
             .map(|k| [2, 3, 4, 9, 10, 20].contains(&k).then_some(k as f64))

@@ -9,7 +9,7 @@
 //!
 //! The reader streams (a log of an hour-long run is gigabytes): memory stays at one buffer.
 
-use crate::samples::{CommandV2, EstimateV2, MeasurementV1, Sample};
+use crate::samples::{CommandV2, EstimateV2, MeasurementV2, Sample, MEASUREMENT_V1_LEN};
 use crate::topic::Topic;
 use std::io::{self, Read, Write};
 use std::ops::ControlFlow;
@@ -25,7 +25,7 @@ const FRAME_OVERHEAD: usize = 4 + 1 + 2 + 4;
 /// The samples a log holds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Frame {
-    Measurement(MeasurementV1),
+    Measurement(MeasurementV2),
     Estimate(EstimateV2),
     Command(CommandV2),
 }
@@ -47,9 +47,14 @@ impl Frame {
     }
 }
 
+/// The frame kinds. A sample type's new version gets a new kind, and the reader keeps
+/// reading the old one: a run recorded by an older stack stays replayable.
+const KIND_MEASUREMENT_V1: u8 = 1;
+const KIND_MEASUREMENT_V2: u8 = 4;
+
 fn kind_of(t: Topic) -> Option<u8> {
     match t {
-        Topic::Measurement => Some(1),
+        Topic::Measurement => Some(KIND_MEASUREMENT_V2),
         Topic::Estimate => Some(2),
         Topic::Command => Some(3),
         Topic::Health => None,
@@ -59,7 +64,8 @@ fn kind_of(t: Topic) -> Option<u8> {
 /// The payload length of each kind (every sample has a fixed size).
 fn sample_len(kind: u8) -> Option<usize> {
     match kind {
-        1 => Some(std::mem::size_of::<MeasurementV1>()),
+        KIND_MEASUREMENT_V1 => Some(MEASUREMENT_V1_LEN),
+        KIND_MEASUREMENT_V2 => Some(std::mem::size_of::<MeasurementV2>()),
         2 => Some(std::mem::size_of::<EstimateV2>()),
         3 => Some(std::mem::size_of::<CommandV2>()),
         _ => None,
@@ -68,7 +74,15 @@ fn sample_len(kind: u8) -> Option<usize> {
 
 fn decode(kind: u8, payload: &[u8]) -> Option<Frame> {
     Some(match kind {
-        1 => Frame::Measurement(bytemuck::try_pod_read_unaligned(payload).ok()?),
+        KIND_MEASUREMENT_V1 => {
+            // V2's prefix (its added field, the command's e2e, reads 0: "none taken").
+            let mut m = MeasurementV2::default();
+            bytemuck::bytes_of_mut(&mut m)
+                .get_mut(..MEASUREMENT_V1_LEN)?
+                .copy_from_slice(payload.get(..MEASUREMENT_V1_LEN)?);
+            Frame::Measurement(m)
+        }
+        KIND_MEASUREMENT_V2 => Frame::Measurement(bytemuck::try_pod_read_unaligned(payload).ok()?),
         2 => Frame::Estimate(bytemuck::try_pod_read_unaligned(payload).ok()?),
         3 => Frame::Command(bytemuck::try_pod_read_unaligned(payload).ok()?),
         _ => return None,
@@ -289,7 +303,7 @@ mod tests {
             };
             write_sample(
                 &mut buf,
-                &MeasurementV1 {
+                &MeasurementV2 {
                     stamp,
                     ..Default::default()
                 },
@@ -348,6 +362,41 @@ mod tests {
         checked.extend_from_slice(payload);
         want.extend_from_slice(&crc32fast::hash(&checked).to_le_bytes());
         assert_eq!(buf, want);
+    }
+
+    /// A log an older stack recorded: its `MeasurementV1` frames (kind 1, 128 bytes) read
+    /// as `MeasurementV2`s whose command e2e is 0, and a V1 frame of another length is damage.
+    #[test]
+    fn a_measurement_v1_frame_reads_as_v2_without_the_e2e() {
+        let m = MeasurementV2 {
+            angle: [0.5, -0.25],
+            wake_late_ns: 7,
+            command_e2e_ns: 99,
+            ..Default::default()
+        };
+        let v1 = &bytemuck::bytes_of(&m)[..MEASUREMENT_V1_LEN];
+        let frame = |payload: &[u8]| {
+            let mut f = b"TRMS".to_vec();
+            let mut checked = vec![KIND_MEASUREMENT_V1];
+            checked.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+            checked.extend_from_slice(payload);
+            f.extend_from_slice(&checked);
+            f.extend_from_slice(&crc32fast::hash(&checked).to_le_bytes());
+            f
+        };
+        let mut buf = Vec::new();
+        write_header(&mut buf).unwrap();
+        buf.extend(frame(v1));
+        buf.extend(frame(bytemuck::bytes_of(&m)));
+        write_sample(&mut buf, &m).unwrap();
+        let mut got = Vec::new();
+        let rep = read_all(buf.as_slice(), |f| got.push(f)).unwrap();
+        let old = MeasurementV2 {
+            command_e2e_ns: 0,
+            ..m
+        };
+        assert_eq!(got, [Frame::Measurement(old), Frame::Measurement(m)]);
+        assert_eq!((rep.measurements, rep.corrupt), (2, 1), "{rep:?}");
     }
 
     fn commands(buf: &[u8]) -> (ReadReport, Vec<u64>) {

@@ -26,6 +26,6 @@ pub mod stack;
 pub mod summary;
 pub mod topic;
 
-pub use samples::{CommandV2, EstimateV2, HealthV1, MeasurementV1, Sample, Stamp, END_OF_RUN};
+pub use samples::{CommandV2, EstimateV2, HealthV1, MeasurementV2, Sample, Stamp, END_OF_RUN};
 pub use stack::{Mode, StackConfig, Transport, Wait};
 pub use topic::{ServiceId, Topic};

@@ -183,9 +183,13 @@ pub struct StageLatency {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LatencyView {
     pub window_s: f64,
-    /// The tick's schedule to the controller's publish of its command (the plant's own e2e
-    /// adds the last hop, which no sample stamps).
+    /// The tick's schedule to the plant's taking of its command: the plant's own e2e, the
+    /// loop's deadline (each measurement carries the previous tick's).
     pub e2e: StageLatency,
+    /// The tick's schedule to the controller's publish of its command (e2e without the last
+    /// hop; absent from a bridge of an older version).
+    #[serde(default)]
+    pub chain: StageLatency,
     /// The plant's wake-up lateness.
     pub wake: StageLatency,
     /// Measurement publish to estimate publish, less the observer's compute.
@@ -201,6 +205,7 @@ pub struct LatencyView {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     E2e,
+    Chain,
     Wake,
     HopPlantObserver,
     HopObserverController,
@@ -210,8 +215,9 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 7] = [
+    pub const ALL: [Stage; 8] = [
         Stage::E2e,
+        Stage::Chain,
         Stage::Wake,
         Stage::HopPlantObserver,
         Stage::HopObserverController,
@@ -222,6 +228,7 @@ impl Stage {
     pub fn name(self) -> &'static str {
         match self {
             Stage::E2e => "e2e",
+            Stage::Chain => "chain",
             Stage::Wake => "wake",
             Stage::HopPlantObserver => "hop plant>observer",
             Stage::HopObserverController => "hop observer>controller",
@@ -236,6 +243,7 @@ impl LatencyView {
     pub fn get(&self, s: Stage) -> &StageLatency {
         match s {
             Stage::E2e => &self.e2e,
+            Stage::Chain => &self.chain,
             Stage::Wake => &self.wake,
             Stage::HopPlantObserver => &self.hop_plant_observer,
             Stage::HopObserverController => &self.hop_observer_controller,
@@ -247,6 +255,7 @@ impl LatencyView {
     pub fn get_mut(&mut self, s: Stage) -> &mut StageLatency {
         match s {
             Stage::E2e => &mut self.e2e,
+            Stage::Chain => &mut self.chain,
             Stage::Wake => &mut self.wake,
             Stage::HopPlantObserver => &mut self.hop_plant_observer,
             Stage::HopObserverController => &mut self.hop_observer_controller,

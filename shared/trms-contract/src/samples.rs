@@ -66,11 +66,15 @@ fn x(a: [f64; 2]) -> Axes<f64> {
     Axes::new(a[0], a[1])
 }
 
+/// The size of `trms::MeasurementV1`, which old logs hold: [`MeasurementV2`] up to its
+/// `command_e2e_ns`.
+pub const MEASUREMENT_V1_LEN: usize = 128;
+
 /// What the plant reports at tick k.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
-#[type_name("trms::MeasurementV1")]
-pub struct MeasurementV1 {
+#[type_name("trms::MeasurementV2")]
+pub struct MeasurementV2 {
     pub stamp: Stamp,
     /// Measured angles, rad (yaw, pitch).
     pub angle: [f64; 2],
@@ -84,10 +88,22 @@ pub struct MeasurementV1 {
     pub truth_rotor: [f64; 2],
     /// The plant's wake-up lateness for this tick, ns (0 in lockstep mode).
     pub wake_late_ns: u64,
+    /// The end-to-end latency of the command the plant took for the previous tick (taken
+    /// minus that tick's schedule: the loop's deadline, as the plant's own histogram records
+    /// it), ns; 0 if it took none. Carried here, a tick late, because no other sample is
+    /// published after the command arrives: the logger and the monitor see the plant's own
+    /// figure second by second, not only in its end-of-run summary.
+    pub command_e2e_ns: u64,
 }
 
-impl MeasurementV1 {
-    pub fn new(stamp: Stamp, m: &Measurement, truth: &RateState, wake_late_ns: u64) -> Self {
+impl MeasurementV2 {
+    pub fn new(
+        stamp: Stamp,
+        m: &Measurement,
+        truth: &RateState,
+        wake_late_ns: u64,
+        command_e2e_ns: u64,
+    ) -> Self {
         Self {
             stamp,
             angle: a(m.angle),
@@ -97,6 +113,7 @@ impl MeasurementV1 {
             truth_rate: a(truth.rate),
             truth_rotor: a(truth.rotor),
             wake_late_ns,
+            command_e2e_ns,
         }
     }
     pub fn measurement(&self) -> Measurement {
@@ -326,7 +343,7 @@ macro_rules! sample {
         }
     };
 }
-sample!(MeasurementV1, Topic::Measurement);
+sample!(MeasurementV2, Topic::Measurement);
 sample!(EstimateV2, Topic::Estimate);
 sample!(CommandV2, Topic::Command);
 sample!(HealthV1, Topic::Health);
@@ -335,7 +352,9 @@ sample!(HealthV1, Topic::Health);
 /// the loop copies them by value).
 const _: () = {
     assert!(std::mem::size_of::<Stamp>() == 24);
-    assert!(std::mem::size_of::<MeasurementV1>() == 24 + 12 * 8 + 8);
+    assert!(std::mem::size_of::<MeasurementV2>() == 24 + 12 * 8 + 8 + 8);
+    // Version 1 was version 2 without its last field: a log's V1 frames read as its prefix.
+    assert!(std::mem::offset_of!(MeasurementV2, command_e2e_ns) == MEASUREMENT_V1_LEN);
     assert!(std::mem::size_of::<EstimateV2>() == 24 + 12 * 8 + 16 + 16 + 8);
     assert!(std::mem::size_of::<CommandV2>() == 24 + 14 * 8 + 8 + 8);
     assert!(std::mem::size_of::<HealthV1>() == 24 + 8 + 4 * 8);

@@ -4,7 +4,7 @@
 
 use proptest::prelude::*;
 use trms_contract::binlog::{read_all, write_header, write_sample, LogError};
-use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV2, Stamp};
 use trms_contract::stack::StackConfig;
 
 fn valid_toml() -> String {
@@ -86,7 +86,7 @@ proptest! {
         write_header(&mut buf).unwrap();
         for k in 0..100u64 {
             let stamp = Stamp { seq: k, ..Default::default() };
-            write_sample(&mut buf, &MeasurementV1 { stamp, ..Default::default() }).unwrap();
+            write_sample(&mut buf, &MeasurementV2 { stamp, ..Default::default() }).unwrap();
             write_sample(&mut buf, &CommandV2 { stamp, ..Default::default() }).unwrap();
         }
         let n = buf.len();

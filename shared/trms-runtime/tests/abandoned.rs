@@ -11,7 +11,7 @@ use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::ExitStatusExt;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-use trms_contract::samples::MeasurementV1;
+use trms_contract::samples::MeasurementV2;
 use trms_contract::stack::{StackConfig, Transport};
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
@@ -43,7 +43,7 @@ impl Drop for Clean {
 fn child_dies_holding_its_ports() {
     let prefix = std::env::var(CHILD).expect("run by the restart tests only");
     let ports = Ports::open(&config(&prefix), Endpoint::Service(ServiceId::Plant)).unwrap();
-    let _tx = ports.publisher::<MeasurementV1>().unwrap();
+    let _tx = ports.publisher::<MeasurementV2>().unwrap();
     nix::sys::signal::raise(nix::sys::signal::Signal::SIGKILL).unwrap();
 }
 
@@ -128,7 +128,7 @@ fn restart_after_death_mid_creation(never_sized: bool) {
     let restart = std::thread::spawn(move || {
         let cfg = restart_cfg;
         let opened = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant))
-            .and_then(|p| p.publisher::<MeasurementV1>().map(|tx| (p, tx)));
+            .and_then(|p| p.publisher::<MeasurementV2>().map(|tx| (p, tx)));
         let (_plant, mut tx) = match opened {
             Ok(x) => x,
             Err(e) => return report.send(Err(e.to_string())),
@@ -136,10 +136,10 @@ fn restart_after_death_mid_creation(never_sized: bool) {
         let _ = report.send(Ok("opened"));
         // And it works: the observer hears it.
         let obs = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-        let mut sub = obs.subscriber::<MeasurementV1>(Wake::Woken, 16).unwrap();
+        let mut sub = obs.subscriber::<MeasurementV2>(Wake::Woken, 16).unwrap();
         let end = now_ns() + 5_000_000_000;
         while now_ns() < end {
-            tx.publish(&MeasurementV1::default());
+            tx.publish(&MeasurementV2::default());
             if let Ok(Some(Msg::Whole(_))) = sub.receive_blocking(Duration::from_millis(50)) {
                 return report.send(Ok("received"));
             }

@@ -3,7 +3,7 @@
 //! shared memory and real sockets, each test with its own prefix and directory.
 
 use std::time::Duration;
-use trms_contract::samples::{MeasurementV1, Sample, Stamp};
+use trms_contract::samples::{MeasurementV2, Sample, Stamp};
 use trms_contract::stack::{StackConfig, Transport};
 use trms_contract::topic::ServiceId;
 use trms_runtime::clock::now_ns;
@@ -29,8 +29,8 @@ impl Drop for Clean {
     }
 }
 
-fn sample(seq: u64) -> MeasurementV1 {
-    MeasurementV1 {
+fn sample(seq: u64) -> MeasurementV2 {
+    MeasurementV2 {
         stamp: Stamp {
             seq,
             scheduled_ns: 7,
@@ -41,7 +41,7 @@ fn sample(seq: u64) -> MeasurementV1 {
     }
 }
 
-fn receive(rx: &mut dyn Subscribe<MeasurementV1>) -> Msg<MeasurementV1> {
+fn receive(rx: &mut dyn Subscribe<MeasurementV2>) -> Msg<MeasurementV2> {
     let end = now_ns() + 2_000_000_000;
     while now_ns() < end {
         if let Some(m) = rx.receive_blocking(Duration::from_millis(50)).unwrap() {
@@ -56,12 +56,12 @@ fn round_trip(t: Transport, payload: usize) {
     let _clean = Clean(cfg.clone());
     let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
     let mut rx = rx_ports
-        .subscriber::<MeasurementV1>(Wake::Woken, 16)
+        .subscriber::<MeasurementV2>(Wake::Woken, 16)
         .unwrap();
     rx_ports.mark_ready().unwrap();
     let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
-    assert!(tx_ports.receivers_present::<MeasurementV1>(), "{t:?}");
+    let mut tx = tx_ports.publisher::<MeasurementV2>().unwrap();
+    assert!(tx_ports.receivers_present::<MeasurementV2>(), "{t:?}");
     for seq in 0..5 {
         let before = now_ns();
         tx.publish(&sample(seq));
@@ -93,7 +93,7 @@ fn a_cut_datagram_is_corrupt_not_a_sample() {
     let cfg = config(Transport::Uds, "cut", 0);
     let _clean = Clean(cfg.clone());
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-    let mut rx = ports.subscriber::<MeasurementV1>(Wake::Woken, 16).unwrap();
+    let mut rx = ports.subscriber::<MeasurementV2>(Wake::Woken, 16).unwrap();
     let addr = cfg.stack.socket_dir().join("measurement.observer.sock");
     let s = std::os::unix::net::UnixDatagram::unbound().unwrap();
     s.send_to(&[1u8; 40], &addr).unwrap();
@@ -110,17 +110,17 @@ fn a_socket_publisher_reconnects_to_a_receiver_that_came_back() {
     let cfg = config(Transport::Uds, "re", 0);
     let _clean = Clean(cfg.clone());
     let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    let mut tx = tx_ports.publisher::<MeasurementV2>().unwrap();
     let rx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
     let rx = rx_ports
-        .subscriber::<MeasurementV1>(Wake::Woken, 16)
+        .subscriber::<MeasurementV2>(Wake::Woken, 16)
         .unwrap();
     tx.publish(&sample(1));
     drop(rx);
     // The receiver is gone: deliveries fail (counted), nothing blocks.
     tx.publish(&sample(2));
     let mut rx = rx_ports
-        .subscriber::<MeasurementV1>(Wake::Woken, 16)
+        .subscriber::<MeasurementV2>(Wake::Woken, 16)
         .unwrap();
     std::thread::sleep(trms_runtime::transport::socket_reconnect_interval() * 2);
     tx.publish(&sample(3));
@@ -139,7 +139,7 @@ fn tools_attach_over_iceoryx2_only() {
         .err()
         .expect("refused");
     assert!(e.to_string().contains("udp"), "{e}");
-    let sample_topic = MeasurementV1::TOPIC;
+    let sample_topic = MeasurementV2::TOPIC;
     assert_eq!(sample_topic.name(), "measurement");
 }
 
@@ -149,24 +149,24 @@ fn the_plants_wiring_never_counts_a_tool() {
     let cfg = config(Transport::Iceoryx2, "toolwiring", 0);
     let _clean = Clean(cfg.clone());
     let plant = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let _tx = plant.publisher::<MeasurementV1>().unwrap();
+    let _tx = plant.publisher::<MeasurementV2>().unwrap();
     // A monitor and a rogue command publisher attach first: the loop is still not wired.
     let tool = Ports::open(&cfg, Endpoint::Tool("monitor")).unwrap();
-    let _mon = tool.subscriber::<MeasurementV1>(Wake::Polled, 64).unwrap();
+    let _mon = tool.subscriber::<MeasurementV2>(Wake::Polled, 64).unwrap();
     let _rogue = tool.publisher::<CommandV2>().unwrap();
-    assert!(!plant.receivers_present::<MeasurementV1>());
+    assert!(!plant.receivers_present::<MeasurementV2>());
     assert!(!plant.publisher_present::<CommandV2>());
     // The observer and the controller: now it is.
     let obs = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-    let _rx = obs.subscriber::<MeasurementV1>(Wake::Woken, 16).unwrap();
+    let _rx = obs.subscriber::<MeasurementV2>(Wake::Woken, 16).unwrap();
     let ctl = Ports::open(&cfg, Endpoint::Service(ServiceId::Controller)).unwrap();
     let _cmd = ctl.publisher::<CommandV2>().unwrap();
-    assert!(plant.receivers_present::<MeasurementV1>());
+    assert!(plant.receivers_present::<MeasurementV2>());
     assert!(plant.publisher_present::<CommandV2>());
 }
 
 /// Publishes until one more delivery fails: the receiver's queue is full.
-fn fill_the_queue(tx: &mut dyn Publish<MeasurementV1>) {
+fn fill_the_queue(tx: &mut dyn Publish<MeasurementV2>) {
     let failed = tx.stats().failed;
     for seq in 0..100_000 {
         tx.publish(&sample(seq));
@@ -178,7 +178,7 @@ fn fill_the_queue(tx: &mut dyn Publish<MeasurementV1>) {
 }
 
 /// Drains the queue; how many end-of-run markers were in it.
-fn markers_in(rx: &mut dyn Subscribe<MeasurementV1>) -> usize {
+fn markers_in(rx: &mut dyn Subscribe<MeasurementV2>) -> usize {
     let mut n = 0;
     while let Some(m) = rx.try_receive().unwrap() {
         n += usize::from(matches!(m, Msg::Whole(s) if s.stamp.is_end_of_run()));
@@ -199,16 +199,17 @@ fn the_end_of_run_marker_waits_for_a_receiver_that_is_behind() {
     let markers_in = |rx: &std::os::unix::net::UnixDatagram| {
         let (mut n, mut buf) = (0, vec![0u8; 8192]);
         while let Ok(len) = rx.recv(&mut buf) {
-            let m: MeasurementV1 = bytemuck::pod_read_unaligned(&buf[..len.min(128)]);
+            let size = std::mem::size_of::<MeasurementV2>();
+            let m: MeasurementV2 = bytemuck::pod_read_unaligned(&buf[..len.min(size)]);
             n += usize::from(len == 4096 && m.stamp.is_end_of_run());
         }
         n
     };
     let tx_ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Plant)).unwrap();
-    let mut tx = tx_ports.publisher::<MeasurementV1>().unwrap();
+    let mut tx = tx_ports.publisher::<MeasurementV2>().unwrap();
     // A plain publish into a full queue is lost: the failure the retry is for.
     fill_the_queue(&mut *tx);
-    tx.publish(&MeasurementV1::end_of_run(1, 1));
+    tx.publish(&MeasurementV2::end_of_run(1, 1));
     assert_eq!(markers_in(&rx), 0, "the queue was not full");
     fill_the_queue(&mut *tx);
     // The receiver catches up 100 ms later, while the marker is being retried.
@@ -222,7 +223,7 @@ fn the_end_of_run_marker_waits_for_a_receiver_that_is_behind() {
         }
         n
     });
-    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_secs(10));
+    tx.publish_reliably(&MeasurementV2::end_of_run(2, 2), Duration::from_secs(10));
     assert_eq!(catching_up.join().unwrap(), 1, "the marker was lost");
     // The two fills and the plain marker failed; the retries of the marker count once, as sent.
     assert_eq!(tx.stats().failed, 3);
@@ -230,8 +231,8 @@ fn the_end_of_run_marker_waits_for_a_receiver_that_is_behind() {
 
 /// The plant's measurements to the observer over UDP, 4 KiB messages.
 struct UdpLink {
-    tx: Box<dyn Publish<MeasurementV1>>,
-    rx: Box<dyn Subscribe<MeasurementV1>>,
+    tx: Box<dyn Publish<MeasurementV2>>,
+    rx: Box<dyn Subscribe<MeasurementV2>>,
     tx_ports: Ports,
     _rx_ports: Ports,
     _clean: Clean,
@@ -261,7 +262,7 @@ fn over_udp_the_end_of_run_marker_goes_several_times() {
     // retry cannot know; copies are what gets the marker through.
     let mut l = UdpLink::open("eor");
     let (tx, rx) = (&mut l.tx, &mut l.rx);
-    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_secs(1));
+    tx.publish_reliably(&MeasurementV2::end_of_run(2, 2), Duration::from_secs(1));
     std::thread::sleep(Duration::from_millis(20));
     assert!(markers_in(&mut **rx) > 1);
     assert_eq!((tx.stats().sent, tx.stats().failed), (1, 0));
@@ -275,7 +276,7 @@ fn a_message_after_a_cut_chunked_one_arrives_whole() {
     let cfg = config(Transport::Udp, "cut", 100_000);
     let _clean = Clean(cfg.clone());
     let ports = Ports::open(&cfg, Endpoint::Service(ServiceId::Observer)).unwrap();
-    let mut rx = ports.subscriber::<MeasurementV1>(Wake::Polled, 16).unwrap();
+    let mut rx = ports.subscriber::<MeasurementV2>(Wake::Polled, 16).unwrap();
     let port: u16 =
         std::fs::read_to_string(cfg.stack.socket_dir().join("measurement.observer.port"))
             .unwrap()
@@ -315,7 +316,7 @@ fn over_udp_a_receiver_that_lost_every_copy_of_the_marker_still_learns_of_the_en
     for seq in 0..4000 {
         tx.publish(&sample(seq));
     }
-    tx.publish_reliably(&MeasurementV1::end_of_run(2, 2), Duration::from_millis(50));
+    tx.publish_reliably(&MeasurementV2::end_of_run(2, 2), Duration::from_millis(50));
     assert_eq!(
         markers_in(&mut **rx),
         0,
@@ -323,7 +324,7 @@ fn over_udp_a_receiver_that_lost_every_copy_of_the_marker_still_learns_of_the_en
     );
     assert!(rx.ended_out_of_band(), "no mark outside the datagrams");
     // The next publisher of the topic (a new run, a restarted plant) removes the old mark.
-    l.tx = l.tx_ports.publisher::<MeasurementV1>().unwrap();
+    l.tx = l.tx_ports.publisher::<MeasurementV2>().unwrap();
     let rx = &mut l.rx;
     assert!(
         !rx.ended_out_of_band(),

@@ -8,7 +8,7 @@ use crate::watch::Watch;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 use trms_contract::run::{Pids, Restarts, PIDS_FILE, RESTARTS_FILE, STACK_FILE};
-use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV1, Sample};
+use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV2, Sample};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::read_json;
 use trms_contract::topic::ServiceId;
@@ -51,7 +51,7 @@ fn no(msg: String) -> AttachError {
 fn measurement_service_exists(cfg: &StackConfig) -> bool {
     use iceoryx2::prelude::*;
     let Ok(ice) = cfg.iceoryx() else { return false };
-    let name = format!("{}/{}", cfg.stack.instance, MeasurementV1::TOPIC.name());
+    let name = format!("{}/{}", cfg.stack.instance, MeasurementV2::TOPIC.name());
     let Ok(sname) = ServiceName::new(&name) else {
         return false;
     };
@@ -125,7 +125,7 @@ pub const BUFFER: usize = 1024;
 /// The attached subscribers.
 pub struct Local {
     ports: Ports,
-    measurement: Box<dyn Subscribe<MeasurementV1>>,
+    measurement: Box<dyn Subscribe<MeasurementV2>>,
     estimate: Box<dyn Subscribe<EstimateV2>>,
     command: Box<dyn Subscribe<CommandV2>>,
     health: Box<dyn Subscribe<HealthV1>>,
@@ -227,7 +227,7 @@ impl Local {
 /// A sample as a poll hands it on.
 #[derive(Debug, Clone, Copy)]
 pub enum SampleRef<'a> {
-    Measurement(&'a MeasurementV1),
+    Measurement(&'a MeasurementV2),
     Estimate(&'a EstimateV2),
     Command(&'a CommandV2),
     Health(&'a trms_contract::monitor::HealthReport),

@@ -4,7 +4,7 @@
 //! bridge's decimated ones (the same ticks: seq divisible by the decimation).
 
 use std::collections::VecDeque;
-use trms_contract::samples::{CommandV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, MeasurementV2};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChartPoint {
@@ -61,7 +61,7 @@ const SLOTS: usize = 64;
 pub struct Joiner {
     decimation: u64,
     dt: f64,
-    meas: [Option<MeasurementV1>; SLOTS],
+    meas: [Option<MeasurementV2>; SLOTS],
     cmds: [Option<CommandV2>; SLOTS],
 }
 
@@ -83,7 +83,7 @@ impl Joiner {
         seq.is_multiple_of(self.decimation)
     }
 
-    fn join(&self, m: &MeasurementV1, c: &CommandV2) -> ChartPoint {
+    fn join(&self, m: &MeasurementV2, c: &CommandV2) -> ChartPoint {
         ChartPoint {
             t_s: m.stamp.seq as f64 * self.dt,
             angle: m.angle,
@@ -92,7 +92,7 @@ impl Joiner {
         }
     }
 
-    pub fn measurement(&mut self, m: &MeasurementV1) -> Option<ChartPoint> {
+    pub fn measurement(&mut self, m: &MeasurementV2) -> Option<ChartPoint> {
         if !self.wanted(m.stamp.seq) {
             return None;
         }
@@ -136,7 +136,7 @@ mod tests {
         let mut j = Joiner::new(10, 1e-3);
         let mut ch = Chart::new(0.5);
         for k in 0..2000u64 {
-            let mut m = MeasurementV1::default();
+            let mut m = MeasurementV2::default();
             m.stamp.seq = k;
             m.angle = [k as f64, 0.0];
             let mut c = CommandV2::default();

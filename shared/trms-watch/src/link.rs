@@ -107,20 +107,20 @@ pub fn decode_sample<T: Sample>(encoding: &Encoding, bytes: &[u8]) -> Option<T> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use trms_contract::samples::{CommandV2, MeasurementV1};
+    use trms_contract::samples::{CommandV2, MeasurementV2};
 
     #[test]
     fn samples_round_trip_and_another_type_is_refused() {
-        let mut m = MeasurementV1::default();
+        let mut m = MeasurementV2::default();
         m.stamp.seq = 7;
         m.angle = [0.5, f64::NAN];
         let b = encode_sample(&m);
-        let back: MeasurementV1 = decode_sample(&sample_encoding::<MeasurementV1>(), &b).unwrap();
+        let back: MeasurementV2 = decode_sample(&sample_encoding::<MeasurementV2>(), &b).unwrap();
         assert_eq!(back.stamp.seq, 7);
         assert!(back.angle[1].is_nan());
-        assert!(decode_sample::<CommandV2>(&sample_encoding::<MeasurementV1>(), &b).is_none());
+        assert!(decode_sample::<CommandV2>(&sample_encoding::<MeasurementV2>(), &b).is_none());
         assert!(
-            decode_sample::<MeasurementV1>(&sample_encoding::<MeasurementV1>(), &b[1..]).is_none()
+            decode_sample::<MeasurementV2>(&sample_encoding::<MeasurementV2>(), &b[1..]).is_none()
         );
     }
 

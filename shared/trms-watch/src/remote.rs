@@ -7,7 +7,7 @@ use crate::watch::unix_ns;
 use std::collections::VecDeque;
 use trms_contract::bridge::{Key, Keys};
 use trms_contract::monitor::{Snapshot, SNAPSHOT_VERSION};
-use trms_contract::samples::{CommandV2, MeasurementV1};
+use trms_contract::samples::{CommandV2, MeasurementV2};
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::Wait;
@@ -148,7 +148,7 @@ impl Remote {
                 };
                 let enc = s.encoding();
                 let p = if what == Key::Measurement {
-                    decode_sample::<MeasurementV1>(enc, &bytes).map(|m| j.measurement(&m))
+                    decode_sample::<MeasurementV2>(enc, &bytes).map(|m| j.measurement(&m))
                 } else {
                     decode_sample::<CommandV2>(enc, &bytes).map(|c| j.command(&c))
                 };

@@ -9,7 +9,7 @@ use crate::window::Rolling;
 use trms_contract::monitor::{
     HealthReport, LatencyView, NotSeen, Snapshot, Stage, Stamps, SNAPSHOT_VERSION,
 };
-use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV1};
+use trms_contract::samples::{CommandV2, EstimateV2, HealthV1, MeasurementV2};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::Seqs;
 use trms_contract::topic::ServiceId;
@@ -22,7 +22,7 @@ pub struct WatchConfig {
     pub dt_s: f64,
     pub max_missed_commands: u32,
     /// Budgets per stage, ns (the stack's `[stack.deadlines_us]`).
-    pub budgets_ns: [u64; 7],
+    pub budgets_ns: [u64; 8],
     pub window_s: u32,
     pub chart_span_s: f64,
     /// A chart point every this many ticks.
@@ -49,6 +49,7 @@ impl WatchConfig {
             dt_s,
             max_missed_commands: cfg.stack.max_missed_commands,
             budgets_ns: [
+                us(d.e2e),
                 us(d.e2e),
                 us(d.wake),
                 us(d.hop),
@@ -97,7 +98,7 @@ pub struct Watch {
     pub board: Board,
     chart: Chart,
     joiner: Joiner,
-    last_meas: Option<MeasurementV1>,
+    last_meas: Option<MeasurementV2>,
     last_cmd: Option<CommandV2>,
     pub measurement: Seqs,
     pub estimate: Seqs,
@@ -151,7 +152,7 @@ impl Watch {
     pub fn ended(&self) -> bool {
         self.ended
     }
-    pub fn last_measurement(&self) -> Option<&MeasurementV1> {
+    pub fn last_measurement(&self) -> Option<&MeasurementV2> {
         self.last_meas.as_ref()
     }
 
@@ -180,7 +181,7 @@ impl Watch {
         }
     }
 
-    pub fn measurement(&mut self, m: &MeasurementV1, now_ns: u64) {
+    pub fn measurement(&mut self, m: &MeasurementV2, now_ns: u64) {
         if m.stamp.is_end_of_run() {
             self.ended = true;
             return;
@@ -188,6 +189,9 @@ impl Watch {
         let k = m.stamp.seq;
         self.measurement.see(k);
         self.record(Stage::Wake, now_ns, m.wake_late_ns);
+        if m.command_e2e_ns > 0 {
+            self.record(Stage::E2e, now_ns, m.command_e2e_ns);
+        }
         self.safe.measurement(k, m.applied_duty);
         let h = self.hop(k);
         if h.meas_pub == 0 {
@@ -233,8 +237,8 @@ impl Watch {
             h.cmd_pub = c.stamp.published_ns;
             h.cmd_compute = c.controller_compute_ns;
             self.record(Stage::ControllerCompute, now_ns, c.controller_compute_ns);
-            let e2e = c.stamp.published_ns.saturating_sub(c.stamp.scheduled_ns);
-            self.record(Stage::E2e, now_ns, e2e);
+            let chain = c.stamp.published_ns.saturating_sub(c.stamp.scheduled_ns);
+            self.record(Stage::Chain, now_ns, chain);
             self.hops_of(k, now_ns, false, false, true);
         }
         if let Some(p) = self.joiner.command(c) {
@@ -327,11 +331,13 @@ mod tests {
         let mut w = Watch::new(cfg);
         for k in 0..500u64 {
             let t = (k + 1) * 1_000_000;
-            let m = MeasurementV1 {
+            let m = MeasurementV2 {
                 stamp: stamp(k, t + 20_000),
                 angle: [0.1, -0.2],
                 applied_duty: if k == 0 { [0.0; 2] } else { [0.3, 0.4] },
                 wake_late_ns: 15_000,
+                // Command k-1 taken 130 us after its tick (none before the first).
+                command_e2e_ns: if k == 0 { 0 } else { 130_000 },
                 ..Default::default()
             };
             let e = EstimateV2 {
@@ -358,8 +364,10 @@ mod tests {
         assert_eq!(s.reference, Some(Axes::new(0.5, 0.0)));
         assert!(!s.safe_state);
         let l = &s.latency_us;
-        assert_eq!(l.e2e.count, 500);
-        assert!((l.e2e.p50 - 100.0).abs() < 1.0, "{:?}", l.e2e);
+        assert_eq!(l.chain.count, 500);
+        assert!((l.chain.p50 - 100.0).abs() < 1.0, "{:?}", l.chain);
+        assert_eq!(l.e2e.count, 499);
+        assert!((l.e2e.p50 - 130.0).abs() < 1.0, "{:?}", l.e2e);
         assert!((l.wake.p99 - 15.0).abs() < 0.2, "{:?}", l.wake);
         // 60 - 20 - 5 us, 100 - 60 - 4 us.
         assert!((l.hop_plant_observer.p50 - 35.0).abs() < 0.5, "{:?}", l);

@@ -14,7 +14,7 @@ use nix::unistd::Pid;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use trms_contract::run::{Pids, PIDS_FILE, STACK_FILE};
-use trms_contract::samples::{CommandV2, MeasurementV1, Stamp};
+use trms_contract::samples::{CommandV2, MeasurementV2, Stamp};
 use trms_contract::stack::StackConfig;
 use trms_contract::summary::read_json;
 use trms_contract::topic::ServiceId;
@@ -148,7 +148,7 @@ fn hog(cpus: usize, d: Duration) {
 fn rogue(kind: Rogue, count: u64, run: &Path) -> anyhow::Result<()> {
     let cfg = StackConfig::load(&run.join(STACK_FILE))?;
     let ports = Ports::open(&cfg, Endpoint::Tool("rogue"))?;
-    let mut meas = ports.subscriber::<MeasurementV1>(Wake::Woken, 16)?;
+    let mut meas = ports.subscriber::<MeasurementV2>(Wake::Woken, 16)?;
     let mut cmds = ports.publisher::<CommandV2>()?;
     let mut sent = 0;
     let give_up = now_ns() + 30_000_000_000;

@@ -61,7 +61,7 @@ struct LoopArgs {
     /// Passive subscriber processes on every topic.
     #[arg(long, default_value_t = 0)]
     extra_subscribers: usize,
-    /// Message size in bytes (never below the sample's own size, 128-144 B).
+    /// Message size in bytes (never below the sample's own size, 136-160 B).
     #[arg(long, default_value_t = 64)]
     payload: usize,
     /// Busy-poll budget of the hybrid strategy, us.

@@ -374,7 +374,11 @@ fn latency(f: &mut Frame, area: Rect, s: &Snapshot, age: Option<(f64, f64, f64)>
         Constraint::Length(6),
         Constraint::Length(7),
     ];
-    let [t, n] = Layout::vertical([Constraint::Length(10), Constraint::Min(1)]).areas(area);
+    let [t, n] = Layout::vertical([
+        Constraint::Length(Stage::ALL.len() as u16 + 3),
+        Constraint::Min(1),
+    ])
+    .areas(area);
     f.render_widget(
         Table::new(rows, widths).header(header).block(
             Block::default()
@@ -392,7 +396,10 @@ fn latency(f: &mut Frame, area: Rect, s: &Snapshot, age: Option<(f64, f64, f64)>
             "not seen by this monitor: {} measurements, {} estimates, {} commands",
             s.not_seen.measurement, s.not_seen.estimate, s.not_seen.command
         )),
-        Line::from("e2e: schedule to command publish; hops: publish to publish less compute"),
+        Line::from(
+            "e2e: schedule to command taken by the plant; chain: to command publish; \
+             hops: publish to publish less compute",
+        ),
     ];
     if let Some((last, p50, p99)) = age {
         notes.push(Line::from(format!(
