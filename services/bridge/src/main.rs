@@ -67,9 +67,12 @@ fn run() -> i32 {
             "the bridge attaches over iceoryx2 only (stack.transport is a socket)",
         );
     }
-    // Never compete with the loop for a core.
-    // SAFETY: nice(2) only changes this process's scheduling weight.
-    unsafe { nix::libc::nice(10) };
+    // Never compete with the loop for a core; before zenoh starts its threads.
+    if let Err(e) = trms_runtime::rt::background() {
+        eprintln!("warning: {e}; nice 10 instead");
+        // SAFETY: nice(2) only changes this process's scheduling weight.
+        unsafe { nix::libc::nice(10) };
+    }
     let found = Found {
         cfg: cfg.clone(),
         run_dir: Some(PathBuf::from(&cfg.stack.log_dir)),

@@ -3,8 +3,8 @@
 //! privileges still runs, just with SCHED_OTHER latencies.
 
 use thread_priority::{
-    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
-    ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
 };
 
 pub use trms_contract::summary::RtReport;
@@ -54,6 +54,21 @@ pub fn setup(priority: u8, cpu: i32) -> RtReport {
     r
 }
 
+/// Moves the calling thread, and every thread it starts afterwards, to SCHED_IDLE: for a
+/// process that watches the loop (the monitor, the bridge). It then runs only on CPU time
+/// that no other thread wants, and a loop service that wakes on its core preempts it at
+/// once, at SCHED_OTHER as under SCHED_FIFO (a nice value only weighs the share). Call it
+/// before any thread is started. Not fatal to a caller: it can run on at a normal priority.
+pub fn background() -> Result<(), BackgroundError> {
+    let idle = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle);
+    set_thread_priority_and_policy(thread_native_id(), ThreadPriority::Min, idle)
+        .map_err(BackgroundError)
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("SCHED_IDLE refused ({0:?})")]
+pub struct BackgroundError(thread_priority::Error);
+
 /// Locks the process's memory: everything mapped now is brought in and locked; what is
 /// mapped later is locked page by page as it is touched (`MCL_ONFAULT`), not populated whole
 /// inside `mmap`. iceoryx2 maps a restarted peer's segments lazily, on the loop thread, in
@@ -67,5 +82,30 @@ fn lock_memory() -> bool {
             && (mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0
                 // Kernels before 4.4 have no MCL_ONFAULT: lock future mappings whole.
                 || mlockall(MCL_CURRENT | MCL_FUTURE) == 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The policy of the calling thread.
+    fn policy() -> i32 {
+        // SAFETY: sched_getscheduler(0) only reads the calling thread's policy.
+        unsafe { nix::libc::sched_getscheduler(0) }
+    }
+
+    #[test]
+    fn background_moves_the_thread_and_the_threads_it_starts_to_sched_idle() {
+        let (own, child) = std::thread::spawn(|| {
+            super::background().expect("lowering a thread's policy needs no privilege");
+            (policy(), std::thread::spawn(policy).join().unwrap())
+        })
+        .join()
+        .unwrap();
+        assert_eq!((own, child), (nix::libc::SCHED_IDLE, nix::libc::SCHED_IDLE));
+        assert_eq!(
+            policy(),
+            nix::libc::SCHED_OTHER,
+            "only the thread that asked"
+        );
     }
 }

@@ -57,6 +57,10 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
     if let Some(e) = &a.zenoh {
         trms_contract::bridge::check_endpoint(e).map_err(|r| anyhow::anyhow!("--zenoh: {r}"))?;
     }
+    // Before the first thread (zenoh's, iceoryx2's): a monitor never competes with the loop.
+    if let Err(e) = trms_runtime::rt::background() {
+        eprintln!("warning: {e}; the monitor runs at its normal priority");
+    }
     let mut feed = open(&a)?;
     match (a.once, a.json) {
         (true, json) => once(&mut feed, json, Duration::from_secs_f64(a.gather)),
