@@ -105,7 +105,12 @@ def read_log(path, metric):
         top = max((layout.highest(i) for i in counts), default=0)
         if counts and not max_ns <= top <= max_ns * (1 + 10**-digits) + lowest:
             raise SystemExit(f"{path}: interval at {start} s decodes to max {top}, the log says {max_ns}")
-        seconds[int(round(float(start)))] = (layout, counts)
+        # A second the logger wrote twice (a measurement that came late across a second's
+        # boundary splits it): both halves count.
+        sec = int(round(float(start)))
+        if sec in seconds:
+            layout, counts = merge([seconds[sec], (layout, counts)])
+        seconds[sec] = (layout, counts)
     return seconds
 
 
@@ -208,7 +213,11 @@ def main():
         with open(f"{run_dir}/stack.toml", "rb") as f:
             rate_hz = round(tomllib.load(f)["loop"]["rate_hz"])  # as the logger counts
         name = "latency-intervals"
-        if not os.path.exists(f"{run_dir}/{name}.hlog") and a.metric == "chain":
+        if not os.path.exists(f"{run_dir}/{name}.hlog"):
+            if not os.path.exists(f"{run_dir}/chain-intervals.hlog"):
+                raise SystemExit(f"{run_dir}: no latency-intervals.hlog (is it a run directory?)")
+            if a.metric != "chain":
+                raise SystemExit(f"{run_dir}: a run of an older logger, without the e2e: use --metric chain")
             name = "chain-intervals"
         if os.path.exists(f"{run_dir}/{name}.1.hlog"):
             print(f"warning: {run_dir}: a restarted logger's later segments are not read", file=sys.stderr)

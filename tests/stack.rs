@@ -132,7 +132,7 @@ fn realtime_run_matches_the_simulation_up_to_its_first_missed_command() {
     assert!(s.latency_us.wake.count >= 3000);
     // The logger's per-second histograms hold every tick's chain latency and every command
     // the plant took (each measurement carries the previous tick's e2e), second by second.
-    let per_tag = interval_counts(&dir.path("run").join("latency-intervals.hlog"));
+    let per_tag = interval_counts(&dir.path("run").join(trms_contract::run::INTERVALS_FILE));
     assert_eq!(per_tag["chain"], (s.cycles, 5), "{per_tag:?}");
     assert_eq!(per_tag["e2e"], (s.latency_us.e2e.count, 4), "{per_tag:?}");
 }

@@ -15,10 +15,7 @@ use trms_contract::binlog;
 use trms_contract::samples::{HealthV1, Sample};
 use trms_core::sim::{TickRecord, TrajectoryRow};
 
-use trms_contract::run::{segment_file as segment, LOST_TICKS_FILE as LOST_FILE};
-
-/// The per-second latency histograms ([`Interval`]).
-pub const INTERVALS_FILE: &str = "latency-intervals.hlog";
+use trms_contract::run::{segment_file as segment, INTERVALS_FILE, LOST_TICKS_FILE as LOST_FILE};
 
 /// The first segment number with no files yet in `dir`.
 pub fn next_segment(dir: &Path) -> u32 {
@@ -117,6 +114,7 @@ pub enum Interval {
 }
 
 impl Interval {
+    /// The tag of its lines in the log (`Tag=e2e,...`).
     fn tag(self) -> &'static str {
         match self {
             Interval::Chain => "chain",
@@ -230,6 +228,10 @@ impl Outputs {
         new.binlog_unwritten = self.binlog_unwritten;
         new.health_reports = self.health_reports;
         new.lost_open = self.lost_open.take();
+        // The open seconds go on in the new segment's log: each second is written once.
+        if let (Some(old), Some(l)) = (self.ilog.take(), new.ilog.as_mut()) {
+            l.series = old.series;
+        }
         *self = new;
     }
 
@@ -300,8 +302,8 @@ impl Outputs {
         ]);
     }
 
-    /// At the end: the interval log's open seconds (the e2e's last one is whole: its last
-    /// value comes after the chain's), then everything flushed.
+    /// At the end: the interval log's open seconds (a run's last may be partial), then
+    /// everything flushed.
     pub fn close(&mut self) {
         if let Some(l) = &mut self.ilog {
             l.write_open();
@@ -368,6 +370,7 @@ impl IntervalLog {
         let _ = self.series[which as usize].h.record(ns.max(1));
     }
 
+    /// The open second of `which` into the log, and a fresh histogram for the next.
     fn write(&mut self, which: Interval) {
         let s = &mut self.series[which as usize];
         if !s.h.is_empty() {

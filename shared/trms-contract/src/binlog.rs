@@ -50,13 +50,15 @@ impl Frame {
 /// The frame kinds. A sample type's new version gets a new kind, and the reader keeps
 /// reading the old one: a run recorded by an older stack stays replayable.
 const KIND_MEASUREMENT_V1: u8 = 1;
+const KIND_ESTIMATE_V2: u8 = 2;
+const KIND_COMMAND_V2: u8 = 3;
 const KIND_MEASUREMENT_V2: u8 = 4;
 
 fn kind_of(t: Topic) -> Option<u8> {
     match t {
         Topic::Measurement => Some(KIND_MEASUREMENT_V2),
-        Topic::Estimate => Some(2),
-        Topic::Command => Some(3),
+        Topic::Estimate => Some(KIND_ESTIMATE_V2),
+        Topic::Command => Some(KIND_COMMAND_V2),
         Topic::Health => None,
     }
 }
@@ -66,8 +68,8 @@ fn sample_len(kind: u8) -> Option<usize> {
     match kind {
         KIND_MEASUREMENT_V1 => Some(MEASUREMENT_V1_LEN),
         KIND_MEASUREMENT_V2 => Some(std::mem::size_of::<MeasurementV2>()),
-        2 => Some(std::mem::size_of::<EstimateV2>()),
-        3 => Some(std::mem::size_of::<CommandV2>()),
+        KIND_ESTIMATE_V2 => Some(std::mem::size_of::<EstimateV2>()),
+        KIND_COMMAND_V2 => Some(std::mem::size_of::<CommandV2>()),
         _ => None,
     }
 }
@@ -83,8 +85,8 @@ fn decode(kind: u8, payload: &[u8]) -> Option<Frame> {
             Frame::Measurement(m)
         }
         KIND_MEASUREMENT_V2 => Frame::Measurement(bytemuck::try_pod_read_unaligned(payload).ok()?),
-        2 => Frame::Estimate(bytemuck::try_pod_read_unaligned(payload).ok()?),
-        3 => Frame::Command(bytemuck::try_pod_read_unaligned(payload).ok()?),
+        KIND_ESTIMATE_V2 => Frame::Estimate(bytemuck::try_pod_read_unaligned(payload).ok()?),
+        KIND_COMMAND_V2 => Frame::Command(bytemuck::try_pod_read_unaligned(payload).ok()?),
         _ => return None,
     })
 }

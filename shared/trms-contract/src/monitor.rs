@@ -4,9 +4,9 @@
 //!
 //! Latencies are in microseconds. The flat `p50`/`p99`/`max` of a stage are over the rolling
 //! window (`latency_us.window_s`), `since_start` over everything the monitor (or the bridge)
-//! has seen since it attached. Every figure comes from the samples' own stamps, so a monitor
-//! costs the loop nothing; the plant's own e2e (command arrival at the plant) is in its
-//! health report's deadline misses and in the run's summary.
+//! has seen since it attached. Every figure comes from the samples' own stamps and fields
+//! (the plant's own e2e rides in each measurement, for the tick before it), so a monitor
+//! costs the loop nothing.
 
 use crate::samples::HealthV1;
 use crate::topic::ServiceId;
@@ -15,7 +15,8 @@ use std::collections::BTreeMap;
 use trms_core::Axes;
 
 /// The snapshot format's version: a reader refuses another one instead of misreading it.
-pub const SNAPSHOT_VERSION: u32 = 1;
+/// 2: `e2e` is the plant's own figure (command taken), and the old one is `chain`.
+pub const SNAPSHOT_VERSION: u32 = 2;
 
 /// The whole view of one stack at one moment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,8 +188,7 @@ pub struct LatencyView {
     /// loop's deadline (each measurement carries the previous tick's).
     pub e2e: StageLatency,
     /// The tick's schedule to the controller's publish of its command (e2e without the last
-    /// hop; absent from a bridge of an older version).
-    #[serde(default)]
+    /// hop: the command's transfer and the plant's wake-up).
     pub chain: StageLatency,
     /// The plant's wake-up lateness.
     pub wake: StageLatency,

@@ -163,6 +163,9 @@ pub const RESTARTS_FILE: &str = "restarts.json";
 /// ticks the logger could not assemble (a sample lost upstream or overwritten while it
 /// lagged); a range may be split in two where a flush fell.
 pub const LOST_TICKS_FILE: &str = "lost-ticks.csv";
+/// The logger's per-second latency histograms (HdrHistogram's interval-log format, tagged
+/// `e2e` and `chain`), what a benchmark compares seconds of one run by.
+pub const INTERVALS_FILE: &str = "latency-intervals.hlog";
 /// The run's own copy of its configuration, in the run directory.
 pub const STACK_FILE: &str = "stack.toml";
 

@@ -1,10 +1,11 @@
 //! Real-time setup of a loop thread: SCHED_FIFO when permitted (one clear warning when not),
 //! optional CPU pinning, memory locking, minimal timer slack. Never fatal: a lab PC without
-//! privileges still runs, just with SCHED_OTHER latencies.
+//! privileges still runs, just with SCHED_OTHER latencies. And the opposite, for the
+//! processes that only watch the loop: [`background`].
 
 use thread_priority::{
-    set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
-    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
+    ThreadSchedulePolicy,
 };
 
 pub use trms_contract::summary::RtReport;
@@ -56,18 +57,27 @@ pub fn setup(priority: u8, cpu: i32) -> RtReport {
 
 /// Moves the calling thread, and every thread it starts afterwards, to SCHED_IDLE: for a
 /// process that watches the loop (the monitor, the bridge). It then runs only on CPU time
-/// that no other thread wants, and a loop service that wakes on its core preempts it at
-/// once, at SCHED_OTHER as under SCHED_FIFO (a nice value only weighs the share). Call it
-/// before any thread is started. Not fatal to a caller: it can run on at a normal priority.
+/// that no other thread of its CPU cgroup wants, and a loop service that wakes on its core
+/// preempts it at once, at SCHED_OTHER as under SCHED_FIFO (a nice value only weighs the
+/// share). Call it before any thread is started. Not fatal to a caller: it can run on at a
+/// normal priority.
+///
+/// One system call, not `thread_priority`'s setter, which also resets the nice value and
+/// so fails in a process started niced after the policy has already changed.
 pub fn background() -> Result<(), BackgroundError> {
-    let idle = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle);
-    set_thread_priority_and_policy(thread_native_id(), ThreadPriority::Min, idle)
+    let param = nix::libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler(0, ..) only changes the calling thread's policy; `param`
+    // is a valid sched_param that outlives the call.
+    let r = unsafe { nix::libc::sched_setscheduler(0, nix::libc::SCHED_IDLE, &param) };
+    nix::errno::Errno::result(r)
+        .map(drop)
         .map_err(BackgroundError)
 }
 
+/// Why a thread could not be moved to SCHED_IDLE.
 #[derive(Debug, thiserror::Error)]
-#[error("SCHED_IDLE refused ({0:?})")]
-pub struct BackgroundError(thread_priority::Error);
+#[error("SCHED_IDLE refused: {0}")]
+pub struct BackgroundError(pub nix::errno::Errno);
 
 /// Locks the process's memory: everything mapped now is brought in and locked; what is
 /// mapped later is locked page by page as it is touched (`MCL_ONFAULT`), not populated whole
