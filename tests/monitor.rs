@@ -392,6 +392,44 @@ fn killing_the_monitor_and_the_bridge_mid_run_changes_nothing_in_the_loop() {
     assert_clean(&run, &prefix);
 }
 
+/// A monitor whose terminal goes away (SIGHUP: a closed window, a dropped SSH session) stops
+/// as on SIGTERM, its node removed, instead of dying with it under the stack's prefix.
+#[test]
+fn a_hung_up_monitor_exits_cleanly() {
+    let _one = serial();
+    let dir = Scratch::new("monitor-hup");
+    let run = dir.path("run");
+    let g = start_run(&run, "square", "5", None);
+    monitor_once(&run);
+    let mut mon = Command::new(bin("trms"))
+        .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("trms monitor");
+    std::thread::sleep(Duration::from_millis(1000));
+    let _ = nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(mon.id() as i32),
+        nix::sys::signal::Signal::SIGHUP,
+    );
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = mon.try_wait().expect("wait") {
+            break st;
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            let _ = mon.kill();
+            panic!("the monitor did not stop on SIGHUP");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    let prefix = run_prefix(&run);
+    let s = finish_run(g);
+    assert_loop_untouched(&s, 5_001);
+    assert_clean(&run, &prefix);
+}
+
 #[test]
 fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     let _one = serial();

@@ -30,6 +30,14 @@ pub fn stop_flag() -> Arc<AtomicBool> {
     f
 }
 
+/// For a tool run from a terminal (the monitor): SIGHUP sets `f` too, so a terminal or an SSH
+/// session that goes away stops it cleanly, its iceoryx2 node removed, instead of killing it
+/// with its node left under the stack's prefix. The services keep SIGHUP's default.
+pub fn hangup_stops(f: &Arc<AtomicBool>) {
+    // Registration fails only for forbidden signals, which SIGHUP is not.
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(f));
+}
+
 pub fn stopped(f: &AtomicBool) -> bool {
     f.load(Ordering::Relaxed)
 }

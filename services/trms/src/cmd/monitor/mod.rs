@@ -112,10 +112,11 @@ fn once(feed: &mut Feed, json: bool, gather: Duration) -> anyhow::Result<()> {
 }
 
 /// One JSON line per snapshot (10 a second locally; as they come remotely) until
-/// SIGINT/SIGTERM or the end of the run.
+/// SIGINT/SIGTERM/SIGHUP or the end of the run.
 fn stream(feed: &mut Feed) -> anyhow::Result<()> {
     use std::io::Write;
     let stop = trms_runtime::service::stop_flag();
+    trms_runtime::service::hangup_stops(&stop);
     let mut out = std::io::stdout().lock();
     let mut next = Instant::now();
     while !trms_runtime::service::stopped(&stop) {

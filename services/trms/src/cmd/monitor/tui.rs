@@ -89,6 +89,7 @@ fn key(app: &mut App, code: KeyCode, mods: KeyModifiers) -> bool {
 
 pub fn run(feed: &mut Feed) -> anyhow::Result<()> {
     let stop = trms_runtime::service::stop_flag();
+    trms_runtime::service::hangup_stops(&stop);
     let mut term = ratatui::try_init()?;
     let _restore = Restore;
     let mut app = App {
