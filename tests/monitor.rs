@@ -392,6 +392,16 @@ fn killing_the_monitor_and_the_bridge_mid_run_changes_nothing_in_the_loop() {
     assert_clean(&run, &prefix);
 }
 
+/// `trms monitor --run RUN --json`, its snapshot lines to `stdout`.
+fn stream_monitor(run: &Path, stdout: Stdio) -> std::process::Child {
+    Command::new(bin("trms"))
+        .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
+        .stdin(Stdio::null())
+        .stdout(stdout)
+        .spawn()
+        .expect("trms monitor")
+}
+
 /// A monitor whose terminal goes away (SIGHUP: a closed window, a dropped SSH session) stops
 /// as on SIGTERM, its node removed, instead of dying with it under the stack's prefix.
 #[test]
@@ -401,12 +411,7 @@ fn a_hung_up_monitor_exits_cleanly() {
     let run = dir.path("run");
     let g = start_run(&run, "square", "5", None);
     monitor_once(&run);
-    let mut mon = Command::new(bin("trms"))
-        .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("trms monitor");
+    let mut mon = stream_monitor(&run, Stdio::null());
     std::thread::sleep(Duration::from_millis(1000));
     let _ = nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(mon.id() as i32),
@@ -437,12 +442,7 @@ fn a_controller_outage_is_one_episode_as_the_plant_counts_it() {
     let run = dir.path("run");
     let g = start_run(&run, "stabilize", "8", None);
     monitor_once(&run);
-    let mon = Command::new(bin("trms"))
-        .args(["monitor", "--run", run.to_str().unwrap(), "--json"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("trms monitor");
+    let mon = stream_monitor(&run, Stdio::piped());
     std::thread::sleep(Duration::from_millis(1500));
     inject(&run, &["stop", "controller", "--for", "300"]);
     std::thread::sleep(Duration::from_millis(1500));
